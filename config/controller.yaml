@@ -1,0 +1,8 @@
+# Parameters of the controller node; defaults in quad_rl/pid_control.py (PidConfig) and
+# quad_rl/nodes/controller.py (EpisodeConfig).
+controller:
+  ros__parameters:
+    target_position_m: [0.0, 0.0, 1.0]
+    episodes: 1
+    episode_steps: 240
+    seed: 0

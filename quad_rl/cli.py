@@ -1,0 +1,81 @@
+"""The quad-rl command line: fly the PID controller over the ROS graph, benchmark."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from quad_rl.config import ConfigError, load_ros_yaml, split_params
+
+
+def _fly(args) -> int:
+    from quad_rl.graph import fly_over_topics, share_dir
+    from quad_rl.nodes.controller import EpisodeConfig
+    from quad_rl.nodes.simulator import SimulatorNodeConfig
+    from quad_rl.physics import SimConfig
+    from quad_rl.pid_control import PidConfig
+    from quad_rl.plots import plot_flight, write_atomically
+
+    config = Path(args.config_dir or share_dir() / 'config')
+    sim_params = load_ros_yaml(config / 'simulator.yaml', 'simulator')
+    ctrl_params = load_ros_yaml(config / 'controller.yaml', 'controller')
+    ctrl_params.update(episodes=args.episodes, seed=args.seed)
+    # Validated here so a bad file is one line from us, not a failed child process.
+    split_params(sim_params, (SimConfig, SimulatorNodeConfig), 'simulator')
+    pid_cfg, _ = split_params(ctrl_params, (PidConfig, EpisodeConfig), 'controller')
+    mode = 'composed' if args.composed else 'multi-process'
+    print(f'flying the PID controller against the simulator over ROS 2 topics ({mode})...')
+    traj = fly_over_topics(sim_params, ctrl_params, composed=args.composed,
+                           log_dir=Path(args.out) / 'logs')
+    out = Path(args.out)
+    write_atomically(out / 'flight.csv', lambda tmp: np.savetxt(
+        tmp, traj, delimiter=',', header='t_s,x_m,y_m,z_m', comments=''))
+    plot_flight(traj, pid_cfg.target_position_m, out / 'flight.png',
+                f'PID hover flight over ROS 2 topics ({mode})')
+    err = np.linalg.norm(traj[:, 1:] - np.asarray(pid_cfg.target_position_m), axis=1)
+    t = traj[:, 0] - traj[0, 0]
+    print(f'{len(traj)} states; distance to target {err[0]:.3f} m at start, '
+          f'{err[np.searchsorted(t, 3.0)]:.4f} m at 3 s, {err[-1]:.4f} m at {t[-1]:.1f} s')
+    print(f'wrote {out / "flight.png"} and {out / "flight.csv"}')
+    return 0
+
+
+def _bench(args) -> int:
+    from quad_rl.bench import run_benchmarks
+    run_benchmarks(steps=args.steps)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='quad-rl', description=__doc__)
+    sub = parser.add_subparsers(dest='command', required=True)
+    fly = sub.add_parser('fly', help='fly the PID controller against the simulator over '
+                         'ROS 2 topics and plot the flight')
+    fly.add_argument('--composed', action='store_true',
+                     help='run both nodes in this process on one executor')
+    fly.add_argument('--episodes', type=int, default=1)
+    fly.add_argument('--seed', type=int, default=0)
+    fly.add_argument('--config-dir', help='folder with simulator.yaml and controller.yaml '
+                     '(default: the installed config)')
+    fly.add_argument('--out', default='runs/fly', help='output folder (default: runs/fly)')
+    fly.set_defaults(func=_fly)
+    bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
+    bench.add_argument('--steps', type=int, default=3000)
+    bench.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, FileNotFoundError, RuntimeError, TimeoutError) as exc:
+        print(f'quad-rl {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

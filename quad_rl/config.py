@@ -1,0 +1,134 @@
+"""Configuration dataclasses: the one source of defaults for the core, the nodes and the CLI.
+
+Every field carries its unit in its name or docstring. Nodes declare their ROS parameters from
+these dataclasses (see ``quad_rl.nodes.params``); YAML files under ``config/`` use the ROS
+``node_name: ros__parameters:`` form and only override these defaults.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping, TypeVar
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; its message is one line naming the field, the value and the
+    expected range."""
+
+
+def field(default: Any, doc: str, **kwargs: Any) -> Any:
+    """A dataclass field with a description (used for ROS parameter descriptors and --help)."""
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda: type(default)(default),
+                                 metadata={'doc': doc}, **kwargs)
+    return dataclasses.field(default=default, metadata={'doc': doc}, **kwargs)
+
+
+def doc_of(cls: type, name: str) -> str:
+    """The docstring of one dataclass field."""
+    return next(f.metadata.get('doc', '') for f in dataclasses.fields(cls) if f.name == name)
+
+
+def require(ok: bool, name: str, value: Any, expected: str) -> None:
+    """Raise a one-line ConfigError unless ``ok``."""
+    if not ok:
+        raise ConfigError(f'{name}={value!r} is invalid: expected {expected}')
+
+
+def require_finite(name: str, value: Any) -> None:
+    values = value if isinstance(value, (list, tuple)) else [value]
+    require(all(isinstance(v, (int, float)) and math.isfinite(v) for v in values),
+            name, value, 'finite number(s)')
+
+
+def require_positive(name: str, value: float) -> None:
+    require_finite(name, value)
+    require(value > 0, name, value, 'a value > 0')
+
+
+def require_non_negative(name: str, value: float) -> None:
+    require_finite(name, value)
+    require(value >= 0, name, value, 'a value >= 0')
+
+
+def require_vector(name: str, value: Any, length: int) -> None:
+    require(isinstance(value, (list, tuple)) and len(value) == length, name, value,
+            f'a list of {length} numbers')
+    require_finite(name, list(value))
+
+
+C = TypeVar('C')
+
+
+def from_mapping(cls: type[C], values: Mapping[str, Any], where: str = '') -> C:
+    """Build a config dataclass from a mapping, rejecting unknown keys and wrong types, then
+    running the class's ``validate()``."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    prefix = f'{where}.' if where else ''
+    kwargs = {}
+    for key, value in values.items():
+        if key not in fields:
+            raise ConfigError(f'{prefix}{key} is not a known parameter: expected one of '
+                              f'{", ".join(sorted(fields))}')
+        default = getattr(cls(), key)
+        kwargs[key] = _coerce(f'{prefix}{key}', value, default)
+    cfg = cls(**kwargs)
+    validate = getattr(cfg, 'validate', None)
+    if validate is not None:
+        validate()
+    return cfg
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    if isinstance(default, bool):
+        require(isinstance(value, bool), name, value, 'true or false')
+        return value
+    if isinstance(default, int):
+        require(isinstance(value, int) and not isinstance(value, bool), name, value, 'an integer')
+        return value
+    if isinstance(default, float):
+        require(isinstance(value, (int, float)) and not isinstance(value, bool), name, value,
+                'a number')
+        return float(value)
+    if isinstance(default, str):
+        require(isinstance(value, str), name, value, 'a string')
+        return value
+    if isinstance(default, list):
+        require(isinstance(value, (list, tuple)), name, value, 'a list')
+        if default and isinstance(default[0], float):
+            require(all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value),
+                    name, value, 'a list of numbers')
+            return [float(v) for v in value]
+        return list(value)
+    return value
+
+
+def load_ros_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of one node from a ROS 2 parameter file (``{}`` if absent)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f'cannot read parameter file {path}: {exc}'.splitlines()[0]) from None
+    for key, section in data.items():
+        if key.strip('/').split('/')[-1] in (node_name, '**') and isinstance(section, dict):
+            return dict(section.get('ros__parameters', {}))
+    return {}
+
+
+def split_params(values: Mapping[str, Any], classes: tuple[type, ...], where: str) -> tuple:
+    """Build several configs from one node's parameters, each from the keys it owns; a key
+    that none owns is a ConfigError. Mirrors what a node declares, for checking a parameter
+    file before starting the node."""
+    owned = {name for cls in classes for name in cls.__dataclass_fields__}
+    for key in values:
+        if key not in owned:
+            raise ConfigError(f'{where}.{key} is not a known parameter: expected one of '
+                              f'{", ".join(sorted(owned))}')
+    return tuple(from_mapping(cls, {k: v for k, v in values.items()
+                                    if k in cls.__dataclass_fields__}, where)
+                 for cls in classes)

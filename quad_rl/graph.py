@@ -1,0 +1,153 @@
+"""Running the ROS graph: an isolated, localhost-only DDS environment, the installed node
+executables as processes, or the same nodes composed on one executor."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+PACKAGE = 'quad_rl'
+
+
+def share_dir() -> Path:
+    """The package's share directory (installed), or the source tree's root."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory(PACKAGE))
+    except (ImportError, LookupError, ValueError):
+        return Path(__file__).resolve().parent.parent
+
+
+def ros_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment variables for everything the project starts: localhost-only discovery, the
+    fast-discovery Fast DDS profile, and a random domain unless one is given or set."""
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                                           'LOCALHOST'),
+           'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    if domain_id is None:
+        domain_id = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 101))
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    profile = share_dir() / 'config' / 'fastdds_localhost.xml'
+    if profile.exists():
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    return env
+
+
+def apply_ros_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Set ros_environment() in this process (before rclpy.init) and return it."""
+    env = ros_environment(domain_id)
+    os.environ.update(env)
+    return env
+
+
+def node_executable(name: str) -> Path:
+    """What ``ros2 run quad_rl <name>`` runs: <prefix>/lib/quad_rl/<name>."""
+    from ament_index_python.packages import get_package_prefix
+    try:
+        path = Path(get_package_prefix(PACKAGE)) / 'lib' / PACKAGE / name
+    except LookupError:
+        raise FileNotFoundError(f'package {PACKAGE!r} is not installed: run colcon build and '
+                                'source install/setup.bash') from None
+    if not path.exists():
+        raise FileNotFoundError(f'executable {path} does not exist: run colcon build')
+    return path
+
+
+def params_args(*params_files: str | Path, overrides: dict | None = None,
+                namespace: str | None = None) -> list[str]:
+    """--ros-args for a node: parameter files, -p overrides and a namespace."""
+    args = ['--ros-args']
+    for f in params_files:
+        args += ['--params-file', str(f)]
+    for key, value in (overrides or {}).items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        args += ['-p', f'{key}:={text}']
+    if namespace:
+        args += ['-r', f'__ns:={namespace}']
+    return args
+
+
+@contextmanager
+def node_processes(commands: list[list[str]], env: dict[str, str], log_dir: Path | None = None):
+    """Start each command as its own process group; on exit stop them all (SIGINT, then
+    SIGKILL after 5 s) so no process outlives the run."""
+    procs, logs = [], []
+    full_env = dict(os.environ, **env)
+    try:
+        for cmd in commands:
+            out = subprocess.DEVNULL
+            if log_dir is not None:
+                log_dir.mkdir(parents=True, exist_ok=True)
+                out = open(log_dir / f'{Path(cmd[0]).name}.log', 'wb')
+                logs.append(out)
+            procs.append(subprocess.Popen(cmd, env=full_env, stdout=out,
+                                          stderr=subprocess.STDOUT, start_new_session=True))
+        yield procs
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for proc in procs:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        for log in logs:
+            log.close()
+
+
+def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
+                    timeout_s: float = 120.0, log_dir: Path | None = None,
+                    domain_id: int | None = None):
+    """Fly the controller against the simulator over real topics, as two processes (the
+    installed executables) or composed in this process, and return the odom stream seen by a
+    third node: an (n, 1 + 3) array of (sim time s, x, y, z), one row per state."""
+    import rclpy
+
+    from quad_rl.nodes.runtime import spin
+    from quad_rl.nodes.trajectory import TrajectoryRecorder
+
+    env = apply_ros_environment(domain_id)
+    expected = ctrl_params.get('episodes', 1) * (ctrl_params.get('episode_steps', 240) + 1)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        recorder = TrajectoryRecorder(expected, context=context)
+        if composed:
+            from rclpy.parameter import Parameter
+
+            from quad_rl.nodes.controller import ControllerNode
+            from quad_rl.nodes.simulator import SimulatorNode
+            sim = SimulatorNode(context=context, parameter_overrides=[
+                Parameter(k, value=v) for k, v in sim_params.items()])
+            ctrl = ControllerNode(context=context, parameter_overrides=[
+                Parameter(k, value=v) for k, v in ctrl_params.items()])
+            try:
+                spin([recorder, sim, ctrl], context=context, timeout_s=timeout_s)
+            finally:
+                ctrl.destroy_node()
+                sim.destroy_node()
+            status = ctrl.exit_status
+        else:
+            sim_cmd = [str(node_executable('simulator'))] + params_args(overrides=sim_params)
+            ctrl_cmd = [str(node_executable('controller'))] + params_args(overrides=ctrl_params)
+            with node_processes([sim_cmd], env, log_dir) as (sim_proc,):
+                recorder.wait_for_publisher(timeout_s=10.0)
+                with node_processes([ctrl_cmd], env, log_dir) as (ctrl_proc,):
+                    spin([recorder], context=context, timeout_s=timeout_s)
+                    status = ctrl_proc.wait(timeout=10.0)
+        if status != 0 or not recorder.done.done():
+            raise RuntimeError(f'flight over topics failed: controller status {status}, '
+                               f'{len(recorder.rows)}/{expected} states received'
+                               + (f' (logs in {log_dir})' if log_dir else ''))
+        return recorder.array()
+    finally:
+        recorder.destroy_node()
+        rclpy.try_shutdown(context=context)

@@ -1,0 +1,137 @@
+"""In-process hover env (no ROS): the gymnasium env on the core simulator, the speed reference
+and parity twin of the env that runs over the ROS graph."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from quad_rl.config import field, require, require_non_negative, require_positive, require_vector
+from quad_rl.physics import QuadrotorSim, QuadState, SimConfig
+from quad_rl.reward import MultiPidReward, RewardConfig
+
+
+@dataclasses.dataclass
+class HoverTaskConfig:
+    """The hover task of DESIGN.md §5: fly to a target and hold it."""
+
+    target_position_m: list = field([0.0, 0.0, 1.0], 'Target position, m.')
+    episode_s: float = field(8.0, 'Episode length (time limit, truncation), s.')
+    start_radius_m: float = field(0.5, 'Starts are drawn uniformly in a ball of this radius '
+                                  'around the target, m.')
+    action_scale: float = field(0.05, 'Normalized action a in [-1, 1] commands '
+                                'hover_rpm * (1 + action_scale * a).')
+    action_history_steps: int = field(15, 'Past actions in the observation (ctrl_freq / 2).')
+    bound_xy_m: float = field(1.5, 'Episode terminates when |x| or |y| exceeds this, m.')
+    bound_z_m: float = field(2.0, 'Episode terminates above this altitude, m.')
+    min_z_m: float = field(0.02, 'Episode terminates below this altitude (ground hit), m.')
+    max_tilt_rad: float = field(0.4, 'Episode terminates when roll or pitch exceeds this, rad.')
+
+    def validate(self) -> None:
+        require_vector('target_position_m', self.target_position_m, 3)
+        require_positive('episode_s', self.episode_s)
+        require_non_negative('start_radius_m', self.start_radius_m)
+        require_positive('action_scale', self.action_scale)
+        require(isinstance(self.action_history_steps, int) and self.action_history_steps >= 0,
+                'action_history_steps', self.action_history_steps, 'an integer >= 0')
+        for name in ('bound_xy_m', 'bound_z_m', 'max_tilt_rad'):
+            require_positive(name, getattr(self, name))
+        require_non_negative('min_z_m', self.min_z_m)
+
+
+class HoverTask:
+    """What the in-process env and the graph env share: starts, actions, observations and
+    episode ends, as pure functions of the state."""
+
+    def __init__(self, task: HoverTaskConfig, sim: SimConfig):
+        task.validate()
+        self.cfg, self.sim_cfg = task, sim
+        self.target = np.asarray(task.target_position_m, float)
+        self.max_steps = int(round(task.episode_s * sim.ctrl_freq_hz))
+        self.history = np.zeros((task.action_history_steps, 4))
+        # Position error, roll/pitch/yaw, velocity, body rates, then the action history; the
+        # observation is clipped to these limits, which the flight envelope stays well inside.
+        high = np.concatenate([np.full(3, 4.0), np.full(3, math.pi), np.full(3, 10.0),
+                               np.full(3, 50.0), np.ones(4 * task.action_history_steps)])
+        self.observation_space = gym.spaces.Box(-high.astype(np.float32),
+                                                high.astype(np.float32), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+
+    def start_position(self, rng: np.random.Generator) -> np.ndarray:
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        radius = self.cfg.start_radius_m * rng.uniform() ** (1.0 / 3.0)
+        return self.target + radius * direction
+
+    def rpm(self, action) -> np.ndarray:
+        a = np.clip(np.asarray(action, float), -1.0, 1.0)
+        return self.sim_cfg.hover_rpm * (1.0 + self.cfg.action_scale * a)
+
+    def reset(self) -> None:
+        self.history[:] = 0.0
+
+    def observe(self, state: QuadState, action=None) -> np.ndarray:
+        if action is not None and len(self.history):
+            self.history = np.roll(self.history, 1, axis=0)
+            self.history[0] = np.clip(action, -1.0, 1.0)
+        obs = np.concatenate([state.position_m - self.target, state.rpy_rad(),
+                              state.velocity_mps, state.angular_velocity_rad_s,
+                              self.history.ravel()]).astype(np.float32)
+        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+
+    def terminated(self, state: QuadState) -> bool:
+        x, y, z = state.position_m
+        roll, pitch, _ = state.rpy_rad()
+        c = self.cfg
+        return bool(abs(x) > c.bound_xy_m or abs(y) > c.bound_xy_m or z > c.bound_z_m
+                    or z < c.min_z_m or max(abs(roll), abs(pitch)) > c.max_tilt_rad)
+
+    def info(self, state: QuadState) -> dict:
+        return {'distance_m': float(np.linalg.norm(state.position_m - self.target)),
+                'mean_rotor_rpm': float(np.mean(state.rotor_rpm))}
+
+
+class HoverEnv(gym.Env):
+    """Gymnasium hover env on the in-process simulator. ``reset(seed)`` draws the start from
+    the seed; the time limit gives ``truncated``, leaving the flight envelope ``terminated``."""
+
+    metadata = {'render_modes': []}
+
+    def __init__(self, task: HoverTaskConfig | None = None, sim: SimConfig | None = None,
+                 reward: RewardConfig | None = None):
+        super().__init__()
+        self.sim = QuadrotorSim(sim or SimConfig())
+        self.task = HoverTask(task or HoverTaskConfig(), self.sim.cfg)
+        reward = reward or RewardConfig(mode='env')
+        self.reward = MultiPidReward(dataclasses.replace(
+            reward, target_position_m=list(self.task.cfg.target_position_m),
+            dt_s=self.sim.cfg.ctrl_dt_s))
+        self.observation_space = self.task.observation_space
+        self.action_space = self.task.action_space
+        self._steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        start = self.task.start_position(self.np_random)
+        state = self.sim.reset(seed=int(self.np_random.integers(2**31)), position_m=start)
+        self.task.reset()
+        self.reward.reset()
+        self.reward.step(state.position_m)
+        self._steps = 0
+        return self.task.observe(state), self.task.info(state)
+
+    def step(self, action):
+        state = self.sim.step(self.task.rpm(action))
+        self._steps += 1
+        out = self.reward.step(state.position_m)
+        terminated = self.task.terminated(state)
+        truncated = not terminated and self._steps >= self.task.max_steps
+        info = self.task.info(state)
+        info['env_reward'] = out.env_reward
+        return self.task.observe(state, action), float(out.reward), terminated, truncated, info
+
+    def close(self):
+        self.sim.close()

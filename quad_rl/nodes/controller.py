@@ -1,0 +1,129 @@
+"""controller node: flies the simulator over the topics with the cascaded PID controller,
+driving the episodes (reset, then one rotor command per state)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+from nav_msgs.msg import Odometry
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from quad_rl.config import field, require
+from quad_rl.nodes.conversions import (odometry_to_state, parameter, rotor_message,
+                                       stamp_ns)
+from quad_rl.nodes.params import declare_config
+from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.nodes.runtime import run_node
+from quad_rl.physics import SimConfig
+from quad_rl.pid_control import CascadedPid, PidConfig
+
+# The vehicle constants the controller's model needs, declared from SimConfig.
+VEHICLE_PARAMS = ('mass_kg', 'kf', 'gravity_mps2', 'pyb_freq_hz', 'ctrl_freq_hz')
+
+
+@dataclasses.dataclass
+class EpisodeConfig:
+    """How the controller drives episodes."""
+
+    episodes: int = field(1, 'Episodes to fly, then exit (0 = fly forever).')
+    episode_steps: int = field(240, 'Control steps per episode (240 = 8 s at 30 Hz).')
+    seed: int = field(0, 'Run seed; episode i resets the simulator with seed + i.')
+    peer_timeout_s: float = field(10.0, 'How long to wait for the simulator to appear, s.')
+
+    def validate(self) -> None:
+        require(self.episodes >= 0, 'episodes', self.episodes, 'an integer >= 0')
+        require(self.episode_steps > 0, 'episode_steps', self.episode_steps, 'an integer > 0')
+        require(self.seed >= 0, 'seed', self.seed, 'an integer >= 0')
+        require(self.peer_timeout_s > 0, 'peer_timeout_s', self.peer_timeout_s, 'a value > 0')
+
+
+class ControllerNode(Node):
+    """Waits until the simulator's odom, rotor_cmd and reset endpoints are matched, then for
+    each episode: resets the controller, calls ``reset`` and answers every new state on
+    ``odom`` with a rotor command stamped with that state's time."""
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        self.pid_cfg = declare_config(self, PidConfig)
+        self.episode_cfg = declare_config(self, EpisodeConfig)
+        self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
+        self.pid = CascadedPid(self.pid_cfg, self.vehicle)
+        self.done = Future()
+        self.exit_status = 0
+        self._episode = 0
+        self._steps = 0
+        self._last_stamp = -1
+        self._active = False
+        self._cmd = rotor_message([0.0] * 4, Odometry().header.stamp)
+        self._cmd_pub = self.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+        self._reset_client = self.create_client(SetParameters, 'reset')
+        self._started = time.monotonic()
+        self._peer_timer = self.create_timer(0.02, self._wait_for_peers)
+
+    def _wait_for_peers(self) -> None:
+        missing = [what for what, ok in (
+            ('odom publisher', self._odom_sub.get_publisher_count() > 0),
+            ('rotor_cmd subscriber', self._cmd_pub.get_subscription_count() > 0),
+            ('reset service', self._reset_client.service_is_ready())) if not ok]
+        if not missing:
+            self._peer_timer.cancel()
+            self._start_episode()
+        elif time.monotonic() - self._started > self.episode_cfg.peer_timeout_s:
+            self._peer_timer.cancel()
+            self.get_logger().error(
+                f'simulator not found after {self.episode_cfg.peer_timeout_s} s: missing '
+                f'{", ".join(missing)} (is the simulator node running in this namespace and '
+                'ROS_DOMAIN_ID?)')
+            self._finish(1)
+
+    def _start_episode(self) -> None:
+        self.pid.reset()
+        self._steps = 0
+        self._active = True
+        request = SetParameters.Request(parameters=[
+            parameter('seed', self.episode_cfg.seed + self._episode)])
+        self._reset_client.call_async(request).add_done_callback(self._on_reset_done)
+
+    def _on_reset_done(self, future) -> None:
+        result = future.result().results[0]
+        if not result.successful:
+            self.get_logger().error(f'simulator refused the reset: {result.reason}')
+            self._finish(1)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        t = stamp_ns(msg.header.stamp)
+        if not self._active or t <= self._last_stamp:
+            return
+        self._last_stamp = t
+        if self._steps == self.episode_cfg.episode_steps:
+            self._end_episode(msg)
+            return
+        rpm = self.pid.compute(odometry_to_state(msg))
+        self._cmd_pub.publish(rotor_message(rpm, msg.header.stamp, self._cmd))
+        self._steps += 1
+
+    def _end_episode(self, msg: Odometry) -> None:
+        self._active = False
+        p = msg.pose.pose.position
+        self.get_logger().info(f'episode {self._episode} done after {self._steps} steps at '
+                               f'({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m')
+        self._episode += 1
+        if self.episode_cfg.episodes and self._episode >= self.episode_cfg.episodes:
+            self._finish(0)
+        else:
+            self._start_episode()
+
+    def _finish(self, status: int) -> None:
+        self.exit_status = status
+        if not self.done.done():
+            self.done.set_result(status)
+
+
+def main(args=None):
+    sys.exit(run_node(ControllerNode, args))

@@ -1,0 +1,112 @@
+"""Conversions between core types and ROS messages, shared by every node."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rclpy.parameter import parameter_value_to_python
+from sensor_msgs.msg import JointState
+
+from quad_rl.physics import QuadState
+
+ROTOR_NAMES = [f'rotor_{i}' for i in range(4)]
+RAD_S_PER_RPM = 2.0 * math.pi / 60.0
+
+
+def ticks_to_stamp(tick: int, freq_hz: int, stamp: Time | None = None) -> Time:
+    """Sim time of physics tick ``tick`` as a ROS time, exact in integer nanoseconds."""
+    ns = tick * 1_000_000_000 // freq_hz
+    stamp = stamp or Time()
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+    return stamp
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class OdometryWriter:
+    """Fills one reused Odometry message from a QuadState: pose in ``world``, twist in
+    ``base_link`` (REP-105)."""
+
+    def __init__(self):
+        self.msg = Odometry()
+        self.msg.header.frame_id = 'world'
+        self.msg.child_frame_id = 'base_link'
+
+    def fill(self, state: QuadState, stamp: Time) -> Odometry:
+        msg = self.msg
+        msg.header.stamp = stamp
+        pose, twist = msg.pose.pose, msg.twist.twist
+        pose.position.x, pose.position.y, pose.position.z = state.position_m.tolist()
+        q = state.quaternion_xyzw.tolist()
+        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
+        v_body = state.rotation().T @ state.velocity_mps
+        twist.linear.x, twist.linear.y, twist.linear.z = v_body.tolist()
+        w = state.angular_velocity_rad_s.tolist()
+        twist.angular.x, twist.angular.y, twist.angular.z = w
+        return msg
+
+
+def odometry_to_state(msg: Odometry, rotor_rpm: np.ndarray | None = None) -> QuadState:
+    pose, twist = msg.pose.pose, msg.twist.twist
+    o = pose.orientation
+    state = QuadState(position_m=np.array([pose.position.x, pose.position.y, pose.position.z]),
+                      quaternion_xyzw=np.array([o.x, o.y, o.z, o.w]),
+                      velocity_mps=np.zeros(3),
+                      angular_velocity_rad_s=np.array([twist.angular.x, twist.angular.y,
+                                                       twist.angular.z]),
+                      rotor_rpm=np.zeros(4) if rotor_rpm is None else rotor_rpm)
+    state.velocity_mps = state.rotation() @ np.array([twist.linear.x, twist.linear.y,
+                                                      twist.linear.z])
+    return state
+
+
+def rotor_message(rpm: np.ndarray, stamp: Time, msg: JointState | None = None) -> JointState:
+    """Rotor speeds as a JointState in rad/s, named rotor_0..3."""
+    msg = msg or JointState(name=list(ROTOR_NAMES))
+    msg.header.stamp = stamp
+    msg.velocity = (np.asarray(rpm, float) * RAD_S_PER_RPM).tolist()
+    return msg
+
+
+def rotor_rpm_from_message(msg: JointState) -> np.ndarray:
+    """The rotor speeds (rpm) of a rotor JointState, or a one-line ValueError."""
+    if msg.name and list(msg.name) != ROTOR_NAMES:
+        raise ValueError(f'rotor_cmd names {list(msg.name)} are invalid: expected '
+                         f'{ROTOR_NAMES}')
+    rad_s = np.asarray(msg.velocity, dtype=float)
+    if rad_s.shape != (4,):
+        raise ValueError(f'rotor_cmd velocity {rad_s.tolist()} is invalid: expected 4 rotor '
+                         'speeds in rad/s')
+    if not np.all(np.isfinite(rad_s)) or np.any(rad_s < 0):
+        raise ValueError(f'rotor_cmd velocity {rad_s.tolist()} is invalid: expected finite '
+                         'speeds >= 0 rad/s')
+    return rad_s / RAD_S_PER_RPM
+
+
+def parameter(name: str, value) -> Parameter:
+    """A typed rcl_interfaces Parameter (int, float, bool, str or list of floats)."""
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, str):
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+    else:
+        pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+        pv.double_array_value = [float(v) for v in value]
+    return Parameter(name=name, value=pv)
+
+
+def parameter_value(param: Parameter):
+    """The Python value of a typed rcl_interfaces Parameter."""
+    value = parameter_value_to_python(param.value)
+    return list(value) if not isinstance(value, (bool, int, float, str, type(None))) else value

@@ -1,0 +1,56 @@
+"""How every node runs: the Jazzy-safe main loop on an EventsExecutor (the fast one, see
+DESIGN.md §4), with a one-line error and exit status 2 for a bad parameter."""
+
+from __future__ import annotations
+
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
+
+from quad_rl.config import ConfigError
+
+
+def spin(nodes, context=None, timeout_s: float | None = None) -> None:
+    """Spin nodes on one EventsExecutor until Ctrl-C, shutdown, or until every node that has a
+    ``done`` future has completed it (or ``timeout_s`` has passed)."""
+    executor = EventsExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    futures = [node.done for node in nodes if getattr(node, 'done', None) is not None]
+    forever = Future()
+    context = context or rclpy.get_default_context()
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    try:
+        # EventsExecutor waits forever (deaf to Ctrl-C) when given no timeout, so spin in
+        # short slices and check the futures, the context and the deadline in between.
+        while context.ok() and (deadline is None or time.monotonic() < deadline):
+            pending = [f for f in futures if not f.done()]
+            if futures and not pending:
+                break
+            executor.spin_until_future_complete(pending[0] if pending else forever,
+                                                timeout_sec=0.2)
+    finally:
+        executor.shutdown()
+
+
+def run_node(factory, args=None) -> int:
+    rclpy.init(args=args)
+    try:
+        node = factory()
+    except ConfigError as exc:
+        rclpy.logging.get_logger('quad_rl').error(str(exc))
+        rclpy.try_shutdown()
+        return 2
+    status = 0
+    try:
+        spin([node])
+        status = getattr(node, 'exit_status', 0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return status

@@ -1,0 +1,185 @@
+"""simulator node: the PyBullet quadrotor stepped in lockstep, one control period per rotor
+command stamped for the current step; publishes odom, rotor_speed and /clock."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from quad_rl.config import ConfigError, field
+from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_message,
+                                       rotor_rpm_from_message, stamp_ns, ticks_to_stamp)
+from quad_rl.nodes.params import declare_config, validating_callback
+from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.nodes.runtime import run_node
+from quad_rl.physics import QuadrotorSim, SimConfig
+
+RESET_FIELDS = ('seed', 'position_m', 'rpy_rad', 'velocity_mps', 'angular_velocity_rad_s')
+
+
+@dataclasses.dataclass
+class SimulatorNodeConfig:
+    """Parameters of the simulator node beyond the physics."""
+
+    wait_for_disturbance: bool = field(False, 'Step only once disturbance/wrench and '
+                                       'disturbance/wind stamped for the step have arrived.')
+
+
+class SimulatorNode(Node):
+    """Lockstep protocol:
+
+    * ``reset`` (rcl_interfaces/srv/SetParameters) starts an episode; optional parameters
+      ``seed`` (int), ``position_m``, ``rpy_rad``, ``velocity_mps``, ``angular_velocity_rad_s``
+      (3 doubles each). A reset takes one control period of sim time, so sim time never runs
+      backwards and every state has its own stamp. The initial state is published on ``odom``.
+    * A ``rotor_cmd`` stamped with the current state's time advances one control period and
+      publishes the next state; a command with any other stamp is stale or early and ignored.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('simulator', **kwargs)
+        self.cfg = declare_config(self, SimConfig)
+        self.node_cfg = declare_config(self, SimulatorNodeConfig)
+        self._pending_cfg: SimConfig | None = None
+        self.add_on_set_parameters_callback(validating_callback(self, SimConfig,
+                                                                lambda: self.cfg))
+        self.sim = QuadrotorSim(self.cfg)
+        self._tick = 0
+        self._episode_started = False
+        self._command: np.ndarray | None = None
+        self._wrench: dict[int, WrenchStamped] = {}
+        self._wind: dict[int, Vector3Stamped] = {}
+
+        self._odom_pub = self.create_publisher(Odometry, 'odom', LOOP_QOS)
+        self._rotor_pub = self.create_publisher(JointState, 'rotor_speed', LOOP_QOS)
+        self._clock_pub = self.create_publisher(Clock, '/clock', LOOP_QOS)
+        self.create_subscription(JointState, 'rotor_cmd', self._on_command, LOOP_QOS)
+        if self.node_cfg.wait_for_disturbance:
+            self.create_subscription(WrenchStamped, 'disturbance/wrench',
+                                     lambda m: self._on_disturbance(self._wrench, m), LOOP_QOS)
+            self.create_subscription(Vector3Stamped, 'disturbance/wind',
+                                     lambda m: self._on_disturbance(self._wind, m), LOOP_QOS)
+        self.create_service(SetParameters, 'reset', self._on_reset)
+        self._odom = OdometryWriter()
+        self._rotor_msg = rotor_message(np.zeros(4), self._stamp())
+        self._clock = Clock()
+        self.get_logger().info(
+            f'simulator ready: {self.cfg.pyb_freq_hz} Hz physics, {self.cfg.ctrl_freq_hz} Hz '
+            f'control, drag={self.cfg.drag}, ground_effect={self.cfg.ground_effect}, '
+            f'motor_time_constant_s={self.cfg.motor_time_constant_s}, '
+            f'wait_for_disturbance={self.node_cfg.wait_for_disturbance}')
+
+    def on_config_change(self, cfg: SimConfig) -> None:
+        """Accepted parameter changes rebuild the simulator at the next reset."""
+        self._pending_cfg = cfg
+
+    def _stamp(self):
+        return ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
+
+    # -- episode protocol ------------------------------------------------------------
+
+    def _on_reset(self, request, response):
+        result = SetParametersResult(successful=True)
+        response.results = [result]
+        kwargs = {}
+        for param in request.parameters:
+            if param.name not in RESET_FIELDS:
+                result.successful = False
+                result.reason = (f'reset parameter {param.name!r} is unknown: expected one of '
+                                 f'{", ".join(RESET_FIELDS)}')
+                self.get_logger().error(result.reason)
+                return response
+            kwargs[param.name] = parameter_value(param)
+        if self._pending_cfg is not None:
+            self.sim.close()
+            self.cfg, self._pending_cfg = self._pending_cfg, None
+            self.sim = QuadrotorSim(self.cfg)
+        try:
+            state = self.sim.reset(**kwargs)
+        except (ConfigError, ValueError, TypeError) as exc:
+            result.successful = False
+            result.reason = str(exc)
+            self.get_logger().error(f'reset rejected: {exc}')
+            return response
+        self._tick += self.cfg.substeps
+        self._episode_started = True
+        self._command = None
+        self._prune(stamp_ns(self._stamp()))
+        self._publish(state)
+        return response
+
+    # -- lockstep --------------------------------------------------------------------
+
+    def _on_command(self, msg: JointState) -> None:
+        now = stamp_ns(self._stamp())
+        t = stamp_ns(msg.header.stamp)
+        if not self._episode_started:
+            self.get_logger().warning('rotor_cmd before the first reset: ignored')
+            return
+        if t != now:
+            kind = 'stale' if t < now else 'early'
+            self.get_logger().warning(f'{kind} rotor_cmd for t={t * 1e-9:.6f} s at '
+                                      f't={now * 1e-9:.6f} s: ignored')
+            return
+        try:
+            self._command = self.sim.check_rpm(rotor_rpm_from_message(msg))
+        except ValueError as exc:
+            self.get_logger().error(f'{exc}: command rejected')
+            return
+        self._try_step()
+
+    def _on_disturbance(self, store: dict, msg) -> None:
+        t = stamp_ns(msg.header.stamp)
+        if t >= stamp_ns(self._stamp()):
+            store[t] = msg
+            self._try_step()
+
+    def _try_step(self) -> None:
+        if self._command is None:
+            return
+        now = stamp_ns(self._stamp())
+        if self.node_cfg.wait_for_disturbance:
+            wrench, wind = self._wrench.get(now), self._wind.get(now)
+            if wrench is None or wind is None:
+                return
+            f, tq, w = wrench.wrench.force, wrench.wrench.torque, wind.vector
+            try:
+                self.sim.set_disturbance(force_n=[f.x, f.y, f.z], torque_nm=[tq.x, tq.y, tq.z],
+                                         wind_mps=[w.x, w.y, w.z])
+            except ValueError as exc:
+                self.get_logger().error(f'disturbance for t={now * 1e-9:.6f} s rejected: {exc}')
+                return
+        command, self._command = self._command, None
+        state = self.sim.step(command)
+        self._tick += self.cfg.substeps
+        self._prune(stamp_ns(self._stamp()))
+        self._publish(state)
+
+    def _prune(self, now: int) -> None:
+        for store in (self._wrench, self._wind):
+            for t in [t for t in store if t < now]:
+                del store[t]
+
+    def _publish(self, state) -> None:
+        stamp = self._stamp()
+        self._clock.clock = stamp
+        self._clock_pub.publish(self._clock)
+        self._odom_pub.publish(self._odom.fill(state, stamp))
+        self._rotor_pub.publish(rotor_message(state.rotor_rpm, stamp, self._rotor_msg))
+
+    def destroy_node(self):
+        self.sim.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    sys.exit(run_node(SimulatorNode, args))

@@ -1,0 +1,42 @@
+"""A node that records the odom stream (sim time and position) of a flight."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.task import Future
+
+from quad_rl.nodes.conversions import stamp_ns
+from quad_rl.nodes.qos import LOOP_QOS
+
+
+class TrajectoryRecorder(Node):
+    """Collects (sim time s, x, y, z) rows; ``done`` completes after ``expected`` states."""
+
+    def __init__(self, expected: int, **kwargs):
+        super().__init__('trajectory_recorder', **kwargs)
+        self.expected = expected
+        self.rows: list[tuple[float, float, float, float]] = []
+        self.done = Future()
+        self._sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        self.rows.append((stamp_ns(msg.header.stamp) * 1e-9, p.x, p.y, p.z))
+        if len(self.rows) >= self.expected and not self.done.done():
+            self.done.set_result(len(self.rows))
+
+    def wait_for_publisher(self, timeout_s: float) -> None:
+        """Block until the simulator's odom publisher is matched, so no state is missed."""
+        deadline = time.monotonic() + timeout_s
+        while self._sub.get_publisher_count() == 0:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'no odom publisher matched after {timeout_s} s: the '
+                                   'simulator did not start (see its log)')
+            time.sleep(0.01)
+
+    def array(self) -> np.ndarray:
+        return np.array(self.rows).reshape(-1, 4)

@@ -1,0 +1,34 @@
+"""ament_python package definition of quad_rl."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'quad_rl'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['assets/*']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml')),
+        ('share/' + package_name + '/launch', glob('launch/*.py')),
+    ],
+    install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},
+    zip_safe=True,
+    maintainer='quad_rl developers',
+    maintainer_email='dev@quad-rl.invalid',
+    description='Sim-in-the-loop RL of quadrotor control over ROS 2 topics.',
+    license='MIT',
+    entry_points={
+        'console_scripts': [
+            'simulator = quad_rl.nodes.simulator:main',
+            'controller = quad_rl.nodes.controller:main',
+            'quad-rl = quad_rl.cli:main',
+        ],
+    },
+)

@@ -1,0 +1,371 @@
+"""Unit tests of the ROS-free Multi-PID self-attention reward (quad_rl.reward)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from quad_rl.config import ConfigError, from_mapping, load_ros_yaml
+from quad_rl.reward import (MODES, NUM_EVALUATORS, Q_MAX, AttentionReward, MultiPidReward,
+                            PidEvaluator, RewardConfig)
+
+TARGET = np.array([0.0, 0.0, 1.0])
+
+
+@pytest.fixture(autouse=True, scope='module')
+def one_torch_thread():
+    # Tensors here are tiny: on a busy 2-core machine an OpenMP team per softmax made this file
+    # ~10x slower. Results do not depend on it; restored for the other test files.
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+YAML = Path(__file__).resolve().parents[1] / 'config' / 'reward.yaml'
+
+
+def evaluator(**kwargs) -> PidEvaluator:
+    args = dict(target_position_m=TARGET, kp=[1.0, 2.0], ki=[0.1, 0.4], kd=[6.0, 18.0],
+                dt_s=1 / 30, k_exponent=1.0, integral_clip=2.0, q_min=-1e6)
+    args.update(kwargs)
+    return PidEvaluator(**args)
+
+
+def reward(mode: str, **kwargs) -> MultiPidReward:
+    return MultiPidReward(RewardConfig(mode=mode, **kwargs))
+
+
+def stream(seed: int, episodes: int, steps: int):
+    """Episodes that start up to ~1 m off target and converge noisily, as a policy might fly."""
+    rng = np.random.default_rng(seed)
+    for _ in range(episodes):
+        p = TARGET + rng.uniform(-0.8, 0.8, 3)
+        rate = rng.uniform(0.85, 1.0)
+        episode = []
+        for _ in range(steps):
+            p = TARGET + rate * (p - TARGET) + rng.normal(0, 0.02, 3)
+            episode.append(p.copy())
+        yield episode
+
+
+# PID evaluator -------------------------------------------------------------------------------
+
+def test_q_is_d_and_maximal_at_target_at_rest():
+    ev = evaluator()
+    for _ in range(3):
+        out = ev.step(TARGET)
+        assert out.env_reward == Q_MAX
+        np.testing.assert_array_equal(out.q_values, [Q_MAX, Q_MAX])
+
+
+@pytest.mark.parametrize('k', [1.0, 4.0])
+def test_d_is_two_minus_error_power_k(k):
+    out = evaluator(k_exponent=k).step(TARGET + [0.3, 0.4, 0.0])
+    assert out.error_m == pytest.approx(0.5)
+    assert out.env_reward == pytest.approx(2 - 0.5 ** k)
+
+
+def test_q_matches_equation_17():
+    ev = evaluator()
+    ev.step(TARGET + [0.3, 0.0, 0.0])
+    out = ev.step(TARGET + [0.3, 0.4, 0.0])
+    e, integral, motion = 0.5, (0.3 + 0.5) / 30, 0.4
+    expected = [2 - e - (kp * e + ki * integral + kd * motion) ** 2
+                for kp, ki, kd in [(1.0, 0.1, 6.0), (2.0, 0.4, 18.0)]]
+    np.testing.assert_allclose(out.q_values, expected, rtol=1e-12)
+
+
+def test_q_falls_with_error():
+    previous = np.full(2, Q_MAX)
+    for e in [0.05, 0.2, 0.5, 1.0, 2.0]:
+        out = evaluator().step(TARGET + [e, 0, 0])
+        assert np.all(out.q_values < previous) and np.all(out.q_values <= out.env_reward)
+        previous = out.q_values
+
+
+def test_q_falls_with_integral_at_constant_error_and_rest():
+    ev = evaluator()
+    offset = TARGET + [0.0, 0.2, 0.0]
+    values = [ev.step(offset) for _ in range(20)]
+    assert all(v.motion_m == 0 and v.env_reward == values[0].env_reward for v in values)
+    for before, after in zip(values, values[1:]):
+        assert after.integral_m_s > before.integral_m_s
+        assert np.all(after.q_values < before.q_values)
+
+
+def test_q_falls_with_motion_at_same_error_and_integral():
+    still, moving = evaluator(), evaluator()
+    still.step(TARGET + [0.3, 0, 0])
+    moving.step(TARGET + [0, 0.3, 0])
+    a, b = still.step(TARGET + [0.3, 0, 0]), moving.step(TARGET + [0.3, 0, 0])
+    assert a.integral_m_s == b.integral_m_s and a.motion_m == 0
+    assert b.motion_m == pytest.approx(0.3 * math.sqrt(2))
+    assert np.all(b.q_values < a.q_values)
+
+
+def test_integral_is_clipped_and_reset():
+    ev = evaluator(integral_clip=0.5)
+    values = [ev.step(TARGET + [1.0, 0, 0]) for _ in range(60)]
+    assert max(v.integral_m_s for v in values) == 0.5
+    assert values[-1].integral_m_s == 0.5
+    np.testing.assert_array_equal(values[-1].q_values, values[-2].q_values)
+    ev.reset()
+    out = ev.step(TARGET + [0, 0, 0.5])
+    assert out.integral_m_s == pytest.approx(0.5 / 30) and out.motion_m == 0
+
+
+def test_zero_integral_clip_disables_integral_term():
+    with_clip, no_ki = evaluator(integral_clip=0.0), evaluator(ki=[0.0, 0.0])
+    for _ in range(10):
+        a, b = with_clip.step(TARGET + [0.4, 0, 0]), no_ki.step(TARGET + [0.4, 0, 0])
+    np.testing.assert_array_equal(a.q_values, b.q_values)
+
+
+def test_first_step_after_reset_has_no_motion():
+    r = reward('mean_pid')
+    r.step(TARGET + [1, 1, 0])
+    r.reset()
+    assert r.evaluator.step(TARGET).motion_m == 0
+    assert r.step(TARGET).reward == Q_MAX
+
+
+# Modes ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('mode', MODES)
+def test_each_mode_is_selected_by_the_mode_field(mode):
+    r = MultiPidReward(from_mapping(RewardConfig, {'mode': mode}))
+    r.step(TARGET + [0.3, -0.2, 0.1])
+    out = r.step(TARGET + [0.32, -0.2, 0.12])
+    assert out.mode == r.mode == mode == r.describe()['mode']
+    assert out.q_values.shape == out.weights.shape == (NUM_EVALUATORS,)
+    assert (out.attention_weights is not None) == (mode in ('frozen', 'learned'))
+    q = out.q_values
+    if mode == 'env':
+        assert out.reward == out.env_reward and not out.weights.any()
+    elif mode == 'mean_pid':
+        assert out.reward == np.mean(q)
+        np.testing.assert_array_equal(out.weights, np.full(5, 0.2))
+    elif mode == 'single_pid':
+        assert out.reward == q[0]
+        np.testing.assert_array_equal(out.weights, np.eye(5)[0])
+    else:
+        assert out.weights.sum() == pytest.approx(1.0)
+        assert out.reward == pytest.approx(out.weights @ q, abs=1e-9)
+
+
+@pytest.mark.parametrize('index', range(NUM_EVALUATORS))
+def test_single_pid_index_is_configurable(index):
+    r = reward('single_pid', single_pid_index=index)
+    out = r.step(TARGET + [0.5, 0.2, -0.3])
+    assert out.reward == out.q_values[index]
+    assert out.weights.argmax() == index and out.weights.sum() == 1
+
+
+def test_softmin_weights_the_worst_evaluator_most():
+    r = reward('softmin')
+    r.step(TARGET + [0.2, 0, 0])
+    out = r.step(TARGET + [0.25, 0.05, 0])
+    q = out.q_values
+    assert len(set(q.tolist())) == NUM_EVALUATORS
+    assert out.weights.argmax() == q.argmin()
+    assert list(np.argsort(out.weights)) == list(np.argsort(-q))
+    expected = np.exp(-q / 0.5) / np.exp(-q / 0.5).sum()
+    np.testing.assert_allclose(out.weights, expected, rtol=1e-12)
+    assert q.min() <= out.reward < np.mean(q)
+
+
+def test_softmin_temperature_sharpens_focus():
+    position = TARGET + [0.3, 0.1, 0]
+    sharp = reward('softmin', softmin_temperature=0.01).step(position)
+    soft = reward('softmin', softmin_temperature=100.0).step(position)
+    assert sharp.reward == pytest.approx(sharp.q_values.min(), abs=1e-6)
+    np.testing.assert_allclose(soft.weights, 0.2, atol=0.01)
+
+
+# Attention -----------------------------------------------------------------------------------
+
+def run(r: MultiPidReward, episodes) -> list:
+    outputs = []
+    for episode in episodes:
+        r.reset()
+        outputs += [r.step(p) for p in episode]
+    return outputs
+
+
+def test_frozen_is_deterministic_for_a_seed_and_keeps_global_rng():
+    rng_state = torch.get_rng_state()
+    episodes = list(stream(1, 2, 40))
+    a, b = run(reward('frozen', seed=7), episodes), run(reward('frozen', seed=7), episodes)
+    c = run(reward('frozen', seed=8), episodes)
+    assert torch.equal(rng_state, torch.get_rng_state())
+    assert [o.reward for o in a] == [o.reward for o in b]
+    assert all(np.array_equal(x.weights, y.weights) for x, y in zip(a, b))
+    assert max(abs(x.reward - y.reward) for x, y in zip(a, c)) > 1e-4
+    assert max(np.abs(x.weights - y.weights).max() for x, y in zip(a, c)) > 1e-3
+
+
+def test_frozen_never_updates_and_is_a_convex_combination():
+    r = reward('frozen')
+    before = {k: v.clone() for k, v in r.attention.state_dict().items()}
+    outputs = run(r, stream(2, 2, 50))
+    for key, value in r.attention.state_dict().items():
+        assert torch.equal(value, before[key])
+    for out in outputs:
+        assert np.all(out.weights >= 0) and out.weights.sum() == pytest.approx(1.0)
+        assert out.reward == pytest.approx(out.weights @ out.q_values, abs=1e-9)
+        np.testing.assert_allclose(out.attention_weights.sum(axis=1), 1.0)
+        np.testing.assert_allclose(out.weights, out.attention_weights.mean(axis=0), atol=1e-12)
+
+
+def test_attention_reward_is_affine_given_weights_without_consensus_init():
+    module = AttentionReward(NUM_EVALUATORS, 16, 4, seed=3, consensus_init=False)
+    q = torch.tensor(np.random.default_rng(0).uniform(-10, 2, (32, NUM_EVALUATORS)))
+    with torch.no_grad():
+        raw, heads = module(q)
+        weights = module.token_weights(heads)
+    np.testing.assert_allclose(raw, module.intercept() + (weights * q).sum(dim=1), atol=1e-9)
+    for mode_heads in (1, 2):
+        consensus = AttentionReward(NUM_EVALUATORS, 8, mode_heads, seed=0)
+        agree = torch.full((1, NUM_EVALUATORS), -3.25, dtype=torch.float64)
+        with torch.no_grad():
+            assert float(consensus(agree)[0]) == pytest.approx(-3.25, abs=1e-9)
+
+
+def test_learned_objective_decreases_and_weights_change():
+    cfg = dict(learning_rate=0.01, learned_update_every=4, learned_buffer_size=4096, seed=0)
+    r = reward('learned', **cfg)
+    probe = torch.tensor([[1.5, 0.5, -1.0, -4.0, 1.8]], dtype=torch.float64)
+    with torch.no_grad():
+        initial_weights = r.attention.token_weights(r.attention(probe)[1])
+    run(r, stream(3, 30, 60))
+    r.reset()
+    q, target = r.learner.buffer()
+    assert len(q) == 1800 and r.learner.samples == 1800 and r.learner.updates > 100
+    fresh = AttentionReward(NUM_EVALUATORS, 16, 4, seed=0)
+    with torch.no_grad():
+        before, after = float(fresh.objective(q, target)), float(r.attention.objective(q, target))
+        trained_weights = r.attention.token_weights(r.attention(probe)[1])
+    assert after < 0.5 * before
+    losses = list(r.learner.losses)
+    assert np.mean(losses[-20:]) < 0.5 * np.mean(losses[:20])
+    assert (trained_weights - initial_weights).abs().max() > 1e-3
+    assert r.describe()['learned_updates'] == r.learner.updates
+
+
+def test_learned_targets_are_discounted_returns_of_env_reward():
+    r = reward('learned', learned_discount=0.5, learned_horizon_steps=3,
+               learned_update_every=10**6)
+    positions = [TARGET + [0.1 * i, 0, 0] for i in range(5)]
+    d = [r.step(p).env_reward for p in positions]
+    r.reset()
+    _, target = r.learner.buffer()
+    g = np.array([1.0, 0.5, 0.25])
+    expected = [g @ d[i:i + 3] / g.sum() for i in range(3)]
+    expected += [g[:2] @ d[3:5] / g[:2].sum(), d[4]]
+    np.testing.assert_allclose(target.numpy(), expected, rtol=1e-12)
+
+
+def test_learned_state_dict_round_trip():
+    cfg = dict(learned_update_every=8, learning_rate=0.01, seed=5)
+    a = reward('learned', **cfg)
+    run(a, stream(4, 3, 50))
+    b = reward('learned', **cfg)
+    b.load_state_dict(a.state_dict())
+    assert b.learner.updates == a.learner.updates
+    more = list(stream(5, 1, 5))
+    assert [o.reward for o in run(a, more)] == [o.reward for o in run(b, more)]
+    with pytest.raises(ConfigError, match='mode'):
+        reward('frozen').load_state_dict(a.state_dict())
+
+
+# Bounds and bad input ------------------------------------------------------------------------
+
+def adversarial_positions(seed: int):
+    rng = np.random.default_rng(seed)
+    yield from rng.normal(0, 1, (50, 3))
+    yield from rng.normal(0, 1e6, (20, 3))
+    yield from (rng.normal(0, 1, 3) * 10.0 ** rng.uniform(0, 300) for _ in range(30))
+    yield from (np.full(3, s * 1.7e308) for s in (1, -1, 1, -1))
+    yield from np.cumsum(rng.normal(0, 0.3, (100, 3)), axis=0)
+    yield from TARGET + np.cumsum(rng.normal(0, 1e-4, (30, 3)), axis=0)
+
+
+@pytest.mark.parametrize('mode', MODES)
+@pytest.mark.parametrize('extra', [{}, {'k_exponent': 4.0, 'q_min': -3.0},
+                                   {'consensus_init': False, 'heads': 1, 'embed_dim': 4}])
+def test_reward_stays_within_bounds(mode, extra):
+    r = reward(mode, **extra)
+    low, high = r.bounds
+    assert r.describe()['reward_bounds'] == [low, high] and high == Q_MAX
+    for position in adversarial_positions(0):
+        out = r.step(position)
+        for value in (out.reward, out.env_reward, *out.q_values):
+            assert math.isfinite(value) and low <= value <= high
+        assert np.all(np.isfinite(out.weights))
+
+
+@pytest.mark.parametrize('mode', MODES)
+@pytest.mark.parametrize('bad', [[np.nan, 0, 1], [0, np.inf, 1], [0, 0, -np.inf], [0, 1],
+                                 'abc', [[0, 0, 1]]])
+def test_non_finite_or_malformed_position_is_a_clear_error(mode, bad):
+    r = reward(mode)
+    first = r.step(TARGET + [0.1, 0, 0])
+    with pytest.raises(ValueError, match=r'^position_m=.* is invalid: expected 3 finite'):
+        r.step(bad)
+    second = r.step(TARGET + [0.1, 0, 0])
+    assert math.isfinite(second.reward) and second.env_reward == first.env_reward
+
+
+# Configuration -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('name, value', [
+    ('mode', 'foo'), ('target_position_m', [0.0, 1.0]), ('dt_s', 0.0), ('dt_s', -1.0),
+    ('kp', [1.0, 1.0, 1.0, 1.0]), ('ki', [0.1, 0.1, -0.1, 0.1, 0.1]),
+    ('kd', [1.0, 1.0, float('nan'), 1.0, 1.0]), ('kp', [1e4, 1.0, 1.0, 1.0, 1.0]),
+    ('k_exponent', 0.0), ('k_exponent', 11.0), ('integral_clip', -1.0), ('q_min', 2.0),
+    ('q_min', float('inf')), ('heads', 0), ('heads', 3), ('embed_dim', 0), ('seed', -1),
+    ('softmin_temperature', 0.0), ('single_pid_index', 5), ('single_pid_index', -1),
+    ('learning_rate', 0.0), ('learned_discount', 1.0), ('learned_discount', -0.1),
+    ('learned_horizon_steps', 0), ('learned_batch_size', 0), ('learned_buffer_size', 8),
+    ('learned_update_every', 0), ('learned_grad_clip', 0.0), ('consensus_init', 1),
+])
+def test_bad_config_is_a_one_line_error_naming_the_field(name, value):
+    with pytest.raises(ConfigError) as info:
+        from_mapping(RewardConfig, {name: value})
+    message = str(info.value)
+    assert '\n' not in message and message.startswith(name) and 'invalid' in message
+    with pytest.raises(ConfigError):
+        MultiPidReward(dataclasses.replace(RewardConfig(), **{name: value}))
+
+
+def test_mode_error_lists_the_modes():
+    with pytest.raises(ConfigError, match="mode='foo' is invalid: expected one of env, "
+                                          "single_pid, mean_pid, frozen, learned, softmin"):
+        RewardConfig(mode='foo').validate()
+
+
+def test_unknown_parameter_and_wrong_type_are_rejected():
+    with pytest.raises(ConfigError, match='kpp is not a known parameter'):
+        from_mapping(RewardConfig, {'kpp': [1.0] * 5})
+    with pytest.raises(ConfigError, match='^heads='):
+        from_mapping(RewardConfig, {'heads': 2.5})
+
+
+def test_yaml_file_holds_the_defaults_and_documented_fields():
+    values = load_ros_yaml(YAML, 'reward')
+    assert set(values) == {f.name for f in dataclasses.fields(RewardConfig)}
+    assert from_mapping(RewardConfig, values) == RewardConfig()
+    assert all(f.metadata.get('doc') for f in dataclasses.fields(RewardConfig))
+
+
+def test_describe_is_json_and_names_the_parameters():
+    r = reward('learned')
+    info = json.loads(json.dumps(r.describe()))
+    assert info['mode'] == 'learned' and info['parameters']['kp'] == RewardConfig().kp
+    assert 'return-to-go' in info['learned_objective']
+    assert 'learned_objective' not in reward('softmin').describe()
