@@ -65,10 +65,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
     bench.add_argument('--steps', type=int, default=3000)
     bench.set_defaults(func=_bench)
+    # Listed here for --help; main() hands the words after it to quad_rl.disturbance_cli.
+    sub.add_parser('disturbances', add_help=False, help='sample the disturbance models to a '
+                   'CSV and a figure (see quad-rl disturbances --help)')
     return parser
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['disturbances']:
+        from quad_rl.disturbance_cli import main as disturbances_main
+        return disturbances_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

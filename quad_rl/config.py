@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
+import numpy as np
 import yaml
 
 
@@ -132,3 +133,14 @@ def split_params(values: Mapping[str, Any], classes: tuple[type, ...], where: st
     return tuple(from_mapping(cls, {k: v for k, v in values.items()
                                     if k in cls.__dataclass_fields__}, where)
                  for cls in classes)
+
+
+def episode_seed(run_seed: int, episode_index: int) -> int:
+    """A seed for one episode: distinct per episode, reproducible per (run_seed, episode)."""
+    require(isinstance(run_seed, (int, np.integer)) and run_seed >= 0, 'seed', run_seed,
+            'an integer >= 0')
+    require(isinstance(episode_index, (int, np.integer)) and episode_index >= 0,
+            'episode_index', episode_index, 'an integer >= 0')
+    seq = np.random.SeedSequence(int(run_seed), spawn_key=(int(episode_index),))
+    # 63 bits keep it a valid ROS 2 integer parameter.
+    return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))

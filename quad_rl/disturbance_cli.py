@@ -12,9 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
-from quad_rl.config import ConfigError, load_ros_yaml, require, require_positive
+from quad_rl.config import (ConfigError, episode_seed, load_ros_yaml, require,
+                            require_positive)
 from quad_rl.disturbances import (DEFAULT_DT_S, MODEL_NAMES, NODE_NAME, ComposedDisturbance,
-                                  DisturbanceInput, build_disturbance, episode_seed,
+                                  DisturbanceInput, build_disturbance,
                                   parse_ros_parameters)
 
 UNITS = {'force': ('N', 'force (N)'), 'wind': ('mps', 'wind (m/s)')}

@@ -12,8 +12,9 @@ from typing import Any, ClassVar, Mapping, Sequence
 import numpy as np
 import scipy.linalg
 
-from quad_rl.config import (ConfigError, field, from_mapping, require, require_finite,
-                            require_non_negative, require_positive, require_vector)
+from quad_rl.config import (ConfigError, field, from_mapping, require,
+                            require_finite, require_non_negative, require_positive,
+                            require_vector)
 
 DEFAULT_DT_S = 1.0 / 30.0
 FT_PER_M = 1.0 / 0.3048
@@ -539,17 +540,6 @@ MODELS: dict[str, type[DisturbanceModel]] = {
     m.model_name: m for m in (SineDisturbance, SquareDisturbance, RandomStepDisturbance,
                               GaussianNoiseDisturbance, DrydenTurbulence, ArmaWind)}
 MODEL_NAMES = tuple(MODELS)
-
-
-def episode_seed(run_seed: int, episode_index: int) -> int:
-    """A seed for one episode: distinct per episode, reproducible per (run_seed, episode)."""
-    require(isinstance(run_seed, (int, np.integer)) and run_seed >= 0, 'seed', run_seed,
-            'an integer >= 0')
-    require(isinstance(episode_index, (int, np.integer)) and episode_index >= 0,
-            'episode_index', episode_index, 'an integer >= 0')
-    seq = np.random.SeedSequence(int(run_seed), spawn_key=(int(episode_index),))
-    # 63 bits keep it a valid ROS 2 integer parameter.
-    return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
 class ComposedDisturbance:

@@ -141,7 +141,16 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
             with node_processes([sim_cmd], env, log_dir) as (sim_proc,):
                 recorder.wait_for_publisher(timeout_s=10.0)
                 with node_processes([ctrl_cmd], env, log_dir) as (ctrl_proc,):
-                    spin([recorder], context=context, timeout_s=timeout_s)
+                    deadline = time.monotonic() + timeout_s
+                    exited = None
+                    # Until every state is in, the controller is gone for a second, or time
+                    # is up: a failed controller does not cost the whole timeout.
+                    while not recorder.done.done() and time.monotonic() < deadline:
+                        spin([recorder], context=context, timeout_s=0.2)
+                        if exited is None and ctrl_proc.poll() is not None:
+                            exited = time.monotonic()
+                        if exited is not None and time.monotonic() - exited > 1.0:
+                            break
                     status = ctrl_proc.wait(timeout=10.0)
         if status != 0 or not recorder.done.done():
             raise RuntimeError(f'flight over topics failed: controller status {status}, '

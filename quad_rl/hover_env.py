@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from quad_rl.config import field, require, require_non_negative, require_positive, require_vector
-from quad_rl.physics import QuadrotorSim, QuadState, SimConfig
+from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, QuadState, SimConfig
 from quad_rl.reward import MultiPidReward, RewardConfig
 
 
@@ -66,9 +66,9 @@ class HoverTask:
         radius = self.cfg.start_radius_m * rng.uniform() ** (1.0 / 3.0)
         return self.target + radius * direction
 
-    def rpm(self, action) -> np.ndarray:
+    def rotor_speeds_rad_s(self, action) -> np.ndarray:
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
-        return self.sim_cfg.hover_rpm * (1.0 + self.cfg.action_scale * a)
+        return self.sim_cfg.hover_rpm * RPM_TO_RAD_S * (1.0 + self.cfg.action_scale * a)
 
     def reset(self) -> None:
         self.history[:] = 0.0
@@ -124,7 +124,7 @@ class HoverEnv(gym.Env):
         return self.task.observe(state), self.task.info(state)
 
     def step(self, action):
-        state = self.sim.step(self.task.rpm(action))
+        state = self.sim.step(self.task.rotor_speeds_rad_s(action))
         self._steps += 1
         out = self.reward.step(state.position_m)
         terminated = self.task.terminated(state)

@@ -100,17 +100,24 @@ YAW_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0])
 
 @dataclasses.dataclass
 class QuadState:
-    """The vehicle's state: world (ENU) position and linear velocity, orientation as an
-    (x, y, z, w) quaternion from body (FLU) to world, angular velocity in the body frame."""
+    """The vehicle's state as Odometry carries it (REP-105): world (ENU) position, orientation
+    as an (x, y, z, w) quaternion from body (FLU) to world, linear and angular velocity in the
+    body frame. Keeping the body-frame velocity as the stored quantity means a state that went
+    through a message is bit-for-bit the state that did not."""
 
     position_m: np.ndarray
     quaternion_xyzw: np.ndarray
-    velocity_mps: np.ndarray
+    velocity_body_mps: np.ndarray
     angular_velocity_rad_s: np.ndarray
     rotor_rpm: np.ndarray
 
     def rotation(self) -> np.ndarray:
         return np.array(p.getMatrixFromQuaternion(self.quaternion_xyzw)).reshape(3, 3)
+
+    @property
+    def velocity_mps(self) -> np.ndarray:
+        """Linear velocity in the world frame."""
+        return self.rotation() @ self.velocity_body_mps
 
     def rpy_rad(self) -> np.ndarray:
         return np.array(p.getEulerFromQuaternion(self.quaternion_xyzw))
@@ -145,9 +152,10 @@ class QuadrotorSim:
         self.cfg = cfg or SimConfig()
         self.cfg.validate()
         self._rotors_body = self.cfg.rotor_positions_m()
-        self._motor_alpha = (1.0 - math.exp(-1.0 / (self.cfg.pyb_freq_hz
-                                                     * self.cfg.motor_time_constant_s))
-                             if self.cfg.motor_time_constant_s > 0 else 1.0)
+        tau = self.cfg.motor_time_constant_s
+        # Exact discretisation of the first-order lag over one physics step.
+        self._motor_alpha = (1.0 - math.exp(-1.0 / (self.cfg.pyb_freq_hz * tau))
+                             if tau > 0 else 1.0)
         self._client = p.connect(p.DIRECT)
         self._body = self._build_world()
         self.force_n = np.zeros(3)
@@ -242,21 +250,23 @@ class QuadrotorSim:
                                      'expected 3 finite numbers')
                 setattr(self, name, arr)
 
-    def check_rpm(self, rpm) -> np.ndarray:
-        """The rotor command as an array, or a one-line ValueError saying what is wrong."""
-        arr = np.asarray(rpm, dtype=float)
+    def check_command(self, rotor_rad_s) -> np.ndarray:
+        """A rotor command (rad/s, as the rotor_cmd message carries it) as rotor speeds in
+        rpm, clipped to max_rpm, or a one-line ValueError saying what is wrong."""
+        arr = np.asarray(rotor_rad_s, dtype=float)
         if arr.shape != (4,):
-            raise ValueError(f'rotor command {np.asarray(rpm).tolist()} is invalid: '
+            raise ValueError(f'rotor command {np.asarray(rotor_rad_s).tolist()} is invalid: '
                              'expected 4 rotor speeds')
         if not np.all(np.isfinite(arr)) or np.any(arr < 0):
             raise ValueError(f'rotor command {arr.tolist()} is invalid: expected finite '
-                             'speeds >= 0')
-        return np.minimum(arr, self.cfg.max_rpm)
+                             'speeds >= 0 rad/s')
+        return np.minimum(arr / RPM_TO_RAD_S, self.cfg.max_rpm)
 
-    def step(self, rpm) -> QuadState:
-        """Advance one control period with the commanded rotor speeds (rpm, clipped to
-        max_rpm)."""
-        target = self.check_rpm(rpm)
+    def step(self, rotor_rad_s) -> QuadState:
+        """Advance one control period with the commanded rotor speeds (rad/s). Commands are
+        taken in the message's unit so that a command that crossed the wire and one that did
+        not are the same numbers."""
+        target = self.check_command(rotor_rad_s)
         for _ in range(self.cfg.substeps):
             self.rotor_rpm = self.rotor_rpm + self._motor_alpha * (target - self.rotor_rpm)
             self._apply_forces()
@@ -298,6 +308,6 @@ class QuadrotorSim:
         vel, omega_world = p.getBaseVelocity(self._body, physicsClientId=cid)
         rot = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
         return QuadState(position_m=np.array(pos), quaternion_xyzw=np.array(quat),
-                         velocity_mps=np.array(vel),
+                         velocity_body_mps=rot.T @ np.array(vel),
                          angular_velocity_rad_s=rot.T @ np.array(omega_world),
                          rotor_rpm=self.rotor_rpm.copy())

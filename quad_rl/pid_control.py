@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from quad_rl.config import field, require_non_negative, require_positive, require_vector
-from quad_rl.physics import QuadState, SimConfig
+from quad_rl.physics import RPM_TO_RAD_S, QuadState, SimConfig
 
 # Maps (collective pwm, roll, pitch, yaw torque commands) to the four rotors, CF2X order.
 MIXER = np.array([[-0.5, -0.5, -1.0], [-0.5, 0.5, 1.0], [0.5, 0.5, -1.0], [0.5, -0.5, 1.0]])
@@ -51,7 +51,7 @@ class PidConfig:
 
 class CascadedPid:
     """Stateful controller: ``reset()`` at each episode start, then ``compute(state)`` once per
-    control period returns the four rotor speeds in rpm."""
+    control period returns the four rotor speeds in rad/s."""
 
     def __init__(self, cfg: PidConfig | None = None, sim: SimConfig | None = None):
         self.cfg = cfg or PidConfig()
@@ -99,4 +99,4 @@ class CascadedPid:
                    + np.multiply(c.ki_torque, self._att_integral))
         torques = np.clip(torques, -3200.0, 3200.0)
         pwm = np.clip(collective_pwm + MIXER @ torques, c.min_pwm, c.max_pwm)
-        return c.pwm_to_rpm_scale * pwm + c.pwm_to_rpm_const
+        return (c.pwm_to_rpm_scale * pwm + c.pwm_to_rpm_const) * RPM_TO_RAD_S

@@ -14,7 +14,7 @@ import scipy.linalg
 import scipy.signal
 import scipy.special
 
-from quad_rl.config import ConfigError, load_ros_yaml
+from quad_rl.config import ConfigError, episode_seed, load_ros_yaml
 from quad_rl import disturbances as dist
 from quad_rl.disturbance_cli import main as cli_main
 
@@ -153,9 +153,8 @@ def mil_scales(h_m: float, w20_kt: float):
     h = max(h_m / FT, 10.0)
     k = 0.177 + 0.000823 * h
     sigma_w = 0.1 * w20_kt * KT
-    return {'u': (h / k ** 1.2 * FT, sigma_w / k ** 0.4), 'v': (h / k ** 1.2 * FT,
-                                                            sigma_w / k ** 0.4),
-            'w': (h * FT, sigma_w)}
+    horizontal = (h / k ** 1.2 * FT, sigma_w / k ** 0.4)
+    return {'u': horizontal, 'v': horizontal, 'w': (h * FT, sigma_w)}
 
 
 def dryden_acf(component: str, tau_s: np.ndarray, length_m: float) -> np.ndarray:
@@ -377,8 +376,8 @@ def arma_checks(model, x, rho, gamma0_unit, ar, ma):
         # Long-run variance of the mean: sigma_eps^2 psi(1)^2.
         assert abs(x[:, a].mean() - mean) < Z * sigma_eps * abs(psi_sum) / math.sqrt(n)
         d = x[:, a] - mean
-        assert abs(np.mean(d ** 2) - std ** 2) < Z * variance_se(2 * np.sum(rho ** 2) - 1,
-                                                               std ** 2, n)
+        se = variance_se(2 * np.sum(rho ** 2) - 1, std ** 2, n)
+        assert abs(np.mean(d ** 2) - std ** 2) < Z * se
         lags = range(1, 8)
         got = sample_acf(d, lags, demean=False)
         for lag, r in zip(lags, got):
@@ -469,16 +468,16 @@ def run_composed(composed, seed, steps=300):
 def test_same_seed_same_series_different_episodes_differ():
     composed = all_models()
     assert composed.names == list(dist.MODEL_NAMES)
-    s0 = dist.episode_seed(42, 0)
-    assert s0 == dist.episode_seed(42, 0)
-    assert len({dist.episode_seed(42, k) for k in range(100)}) == 100
-    assert dist.episode_seed(42, 0) != dist.episode_seed(43, 0)
+    s0 = episode_seed(42, 0)
+    assert s0 == episode_seed(42, 0)
+    assert len({episode_seed(42, k) for k in range(100)}) == 100
+    assert episode_seed(42, 0) != episode_seed(43, 0)
     a = run_composed(composed, s0)
     b = run_composed(all_models(), s0)
     np.testing.assert_array_equal(a, b)
     # reset clears all state: the same object repeats its series.
     np.testing.assert_array_equal(run_composed(composed, s0), a)
-    c = run_composed(composed, dist.episode_seed(42, 1))
+    c = run_composed(composed, episode_seed(42, 1))
     stochastic = [i for i, m in enumerate(composed.models)
                   if m.model_name not in ('sine', 'square')]
     for i in stochastic:
@@ -556,9 +555,9 @@ def test_bad_dt_and_seed():
     with pytest.raises(ConfigError, match=r'^dt_s=0'):
         dist.build_disturbance([{'model': 'sine'}], 0.0)
     with pytest.raises(ConfigError, match=r'^seed=-1'):
-        dist.episode_seed(-1, 0)
+        episode_seed(-1, 0)
     with pytest.raises(ConfigError, match=r'^episode_index='):
-        dist.episode_seed(0, -3)
+        episode_seed(0, -3)
 
 
 # --- ROS parameter form ------------------------------------------------------------------------

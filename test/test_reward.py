@@ -26,6 +26,8 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
 YAML = Path(__file__).resolve().parents[1] / 'config' / 'reward.yaml'
 
 

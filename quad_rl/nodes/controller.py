@@ -34,6 +34,10 @@ class EpisodeConfig:
     episode_steps: int = field(240, 'Control steps per episode (240 = 8 s at 30 Hz).')
     seed: int = field(0, 'Run seed; episode i resets the simulator with seed + i.')
     peer_timeout_s: float = field(10.0, 'How long to wait for the simulator to appear, s.')
+    reset_disturbance: bool = field(False, 'Also reset the disturbance node '
+                                    '(disturbance/reset) at each episode start.')
+    reset_reward: bool = field(False, 'Also reset the reward node (reward/reset) at each '
+                               'episode start.')
 
     def validate(self) -> None:
         require(self.episodes >= 0, 'episodes', self.episodes, 'an integer >= 0')
@@ -63,6 +67,10 @@ class ControllerNode(Node):
         self._cmd_pub = self.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
         self._reset_client = self.create_client(SetParameters, 'reset')
+        # Peers reset before the simulator, so they see its initial state as the new episode's.
+        self._peer_resets = [self.create_client(SetParameters, name) for name, on in (
+            ('disturbance/reset', self.episode_cfg.reset_disturbance),
+            ('reward/reset', self.episode_cfg.reset_reward)) if on]
         self._started = time.monotonic()
         self._peer_timer = self.create_timer(0.02, self._wait_for_peers)
 
@@ -70,31 +78,43 @@ class ControllerNode(Node):
         missing = [what for what, ok in (
             ('odom publisher', self._odom_sub.get_publisher_count() > 0),
             ('rotor_cmd subscriber', self._cmd_pub.get_subscription_count() > 0),
-            ('reset service', self._reset_client.service_is_ready())) if not ok]
+            ('reset service', self._reset_client.service_is_ready()),
+            *((f'{c.srv_name} service', c.service_is_ready()) for c in self._peer_resets))
+            if not ok]
         if not missing:
             self._peer_timer.cancel()
             self._start_episode()
         elif time.monotonic() - self._started > self.episode_cfg.peer_timeout_s:
             self._peer_timer.cancel()
             self.get_logger().error(
-                f'simulator not found after {self.episode_cfg.peer_timeout_s} s: missing '
-                f'{", ".join(missing)} (is the simulator node running in this namespace and '
+                f'peers not found after {self.episode_cfg.peer_timeout_s} s: missing '
+                f'{", ".join(missing)} (are those nodes running in this namespace and '
                 'ROS_DOMAIN_ID?)')
             self._finish(1)
 
     def _start_episode(self) -> None:
         self.pid.reset()
         self._steps = 0
-        self._active = True
-        request = SetParameters.Request(parameters=[
-            parameter('seed', self.episode_cfg.seed + self._episode)])
-        self._reset_client.call_async(request).add_done_callback(self._on_reset_done)
+        self._reset_next(list(self._peer_resets) + [self._reset_client])
 
-    def _on_reset_done(self, future) -> None:
+    def _reset_next(self, clients: list) -> None:
+        """Call the reset services one after the other, the simulator's last."""
+        client = clients.pop(0)
+        request = SetParameters.Request(parameters=[
+            parameter('seed', self.episode_cfg.seed), parameter('episode', self._episode)])
+        if not clients:
+            self._active = True
+        client.call_async(request).add_done_callback(
+            lambda future: self._on_reset_done(future, client.srv_name, clients))
+
+    def _on_reset_done(self, future, name: str, rest: list) -> None:
         result = future.result().results[0]
         if not result.successful:
-            self.get_logger().error(f'simulator refused the reset: {result.reason}')
+            self._active = False
+            self.get_logger().error(f'{name} refused the reset: {result.reason}')
             self._finish(1)
+        elif rest:
+            self._reset_next(rest)
 
     def _on_odom(self, msg: Odometry) -> None:
         t = stamp_ns(msg.header.stamp)
@@ -104,8 +124,8 @@ class ControllerNode(Node):
         if self._steps == self.episode_cfg.episode_steps:
             self._end_episode(msg)
             return
-        rpm = self.pid.compute(odometry_to_state(msg))
-        self._cmd_pub.publish(rotor_message(rpm, msg.header.stamp, self._cmd))
+        rad_s = self.pid.compute(odometry_to_state(msg))
+        self._cmd_pub.publish(rotor_message(rad_s, msg.header.stamp, self._cmd))
         self._steps += 1
 
     def _end_episode(self, msg: Odometry) -> None:

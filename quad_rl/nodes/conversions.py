@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
@@ -14,7 +12,6 @@ from sensor_msgs.msg import JointState
 from quad_rl.physics import QuadState
 
 ROTOR_NAMES = [f'rotor_{i}' for i in range(4)]
-RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 
 
 def ticks_to_stamp(tick: int, freq_hz: int, stamp: Time | None = None) -> Time:
@@ -45,8 +42,7 @@ class OdometryWriter:
         pose.position.x, pose.position.y, pose.position.z = state.position_m.tolist()
         q = state.quaternion_xyzw.tolist()
         pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
-        v_body = state.rotation().T @ state.velocity_mps
-        twist.linear.x, twist.linear.y, twist.linear.z = v_body.tolist()
+        twist.linear.x, twist.linear.y, twist.linear.z = state.velocity_body_mps.tolist()
         w = state.angular_velocity_rad_s.tolist()
         twist.angular.x, twist.angular.y, twist.angular.z = w
         return msg
@@ -55,38 +51,30 @@ class OdometryWriter:
 def odometry_to_state(msg: Odometry, rotor_rpm: np.ndarray | None = None) -> QuadState:
     pose, twist = msg.pose.pose, msg.twist.twist
     o = pose.orientation
-    state = QuadState(position_m=np.array([pose.position.x, pose.position.y, pose.position.z]),
-                      quaternion_xyzw=np.array([o.x, o.y, o.z, o.w]),
-                      velocity_mps=np.zeros(3),
-                      angular_velocity_rad_s=np.array([twist.angular.x, twist.angular.y,
-                                                       twist.angular.z]),
-                      rotor_rpm=np.zeros(4) if rotor_rpm is None else rotor_rpm)
-    state.velocity_mps = state.rotation() @ np.array([twist.linear.x, twist.linear.y,
-                                                      twist.linear.z])
-    return state
+    return QuadState(position_m=np.array([pose.position.x, pose.position.y, pose.position.z]),
+                     quaternion_xyzw=np.array([o.x, o.y, o.z, o.w]),
+                     velocity_body_mps=np.array([twist.linear.x, twist.linear.y,
+                                                 twist.linear.z]),
+                     angular_velocity_rad_s=np.array([twist.angular.x, twist.angular.y,
+                                                      twist.angular.z]),
+                     rotor_rpm=np.zeros(4) if rotor_rpm is None else rotor_rpm)
 
 
-def rotor_message(rpm: np.ndarray, stamp: Time, msg: JointState | None = None) -> JointState:
-    """Rotor speeds as a JointState in rad/s, named rotor_0..3."""
+def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointState:
+    """Rotor speeds (rad/s) as a JointState named rotor_0..3."""
     msg = msg or JointState(name=list(ROTOR_NAMES))
     msg.header.stamp = stamp
-    msg.velocity = (np.asarray(rpm, float) * RAD_S_PER_RPM).tolist()
+    msg.velocity = np.asarray(rad_s, float).tolist()
     return msg
 
 
-def rotor_rpm_from_message(msg: JointState) -> np.ndarray:
-    """The rotor speeds (rpm) of a rotor JointState, or a one-line ValueError."""
+def rotor_command_from_message(msg: JointState) -> np.ndarray:
+    """The rotor speeds (rad/s) of a rotor_cmd JointState, or a one-line ValueError if its
+    names are not rotor_0..3 (empty names are accepted: the order is then the contract)."""
     if msg.name and list(msg.name) != ROTOR_NAMES:
         raise ValueError(f'rotor_cmd names {list(msg.name)} are invalid: expected '
                          f'{ROTOR_NAMES}')
-    rad_s = np.asarray(msg.velocity, dtype=float)
-    if rad_s.shape != (4,):
-        raise ValueError(f'rotor_cmd velocity {rad_s.tolist()} is invalid: expected 4 rotor '
-                         'speeds in rad/s')
-    if not np.all(np.isfinite(rad_s)) or np.any(rad_s < 0):
-        raise ValueError(f'rotor_cmd velocity {rad_s.tolist()} is invalid: expected finite '
-                         'speeds >= 0 rad/s')
-    return rad_s / RAD_S_PER_RPM
+    return np.asarray(msg.velocity, dtype=float)
 
 
 def parameter(name: str, value) -> Parameter:

@@ -15,15 +15,16 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from quad_rl.config import ConfigError, field
+from quad_rl.config import ConfigError, episode_seed, field
 from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_message,
-                                       rotor_rpm_from_message, stamp_ns, ticks_to_stamp)
+                                       rotor_command_from_message, stamp_ns, ticks_to_stamp)
 from quad_rl.nodes.params import declare_config, validating_callback
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.runtime import run_node
-from quad_rl.physics import QuadrotorSim, SimConfig
+from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 
-RESET_FIELDS = ('seed', 'position_m', 'rpy_rad', 'velocity_mps', 'angular_velocity_rad_s')
+RESET_FIELDS = ('seed', 'episode', 'position_m', 'rpy_rad', 'velocity_mps',
+                'angular_velocity_rad_s')
 
 
 @dataclasses.dataclass
@@ -38,7 +39,8 @@ class SimulatorNode(Node):
     """Lockstep protocol:
 
     * ``reset`` (rcl_interfaces/srv/SetParameters) starts an episode; optional parameters
-      ``seed`` (int), ``position_m``, ``rpy_rad``, ``velocity_mps``, ``angular_velocity_rad_s``
+      ``seed`` and ``episode`` (ints: the start is drawn with seed ``episode_seed(seed,
+      episode)``), ``position_m``, ``rpy_rad``, ``velocity_mps``, ``angular_velocity_rad_s``
       (3 doubles each). A reset takes one control period of sim time, so sim time never runs
       backwards and every state has its own stamp. The initial state is published on ``odom``.
     * A ``rotor_cmd`` stamped with the current state's time advances one control period and
@@ -99,6 +101,8 @@ class SimulatorNode(Node):
                 self.get_logger().error(result.reason)
                 return response
             kwargs[param.name] = parameter_value(param)
+        if 'episode' in kwargs:
+            kwargs['seed'] = episode_seed(kwargs.get('seed', 0), kwargs.pop('episode'))
         if self._pending_cfg is not None:
             self.sim.close()
             self.cfg, self._pending_cfg = self._pending_cfg, None
@@ -131,7 +135,8 @@ class SimulatorNode(Node):
                                       f't={now * 1e-9:.6f} s: ignored')
             return
         try:
-            self._command = self.sim.check_rpm(rotor_rpm_from_message(msg))
+            self._command = rotor_command_from_message(msg)
+            self.sim.check_command(self._command)
         except ValueError as exc:
             self.get_logger().error(f'{exc}: command rejected')
             return
@@ -174,7 +179,8 @@ class SimulatorNode(Node):
         self._clock.clock = stamp
         self._clock_pub.publish(self._clock)
         self._odom_pub.publish(self._odom.fill(state, stamp))
-        self._rotor_pub.publish(rotor_message(state.rotor_rpm, stamp, self._rotor_msg))
+        self._rotor_pub.publish(rotor_message(state.rotor_rpm * RPM_TO_RAD_S, stamp,
+                                              self._rotor_msg))
 
     def destroy_node(self):
         self.sim.close()

@@ -1,0 +1,188 @@
+"""disturbance node: answers every new state on ``odom`` with the external force and the wind
+of the models in quad_rl.disturbances, stamped for that state's step."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Any, Mapping
+
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+
+from quad_rl.config import ConfigError, doc_of, episode_seed, from_mapping
+from quad_rl.disturbances import (MODELS, NODE_NAME, ComposedDisturbance, DisturbanceConfig,
+                                  DisturbanceInput, build_disturbance, default_ros_parameters,
+                                  parse_ros_parameters)
+from quad_rl.nodes.conversions import odometry_to_state, parameter_value, stamp_ns
+from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.nodes.runtime import run_node
+from quad_rl.physics import SimConfig
+
+# The control period the models step by comes from the simulator's rates, declared under the
+# simulator's names so one parameter file can serve both nodes.
+RATE_PARAMS = ('pyb_freq_hz', 'ctrl_freq_hz')
+RESET_FIELDS = ('seed', 'episode')
+
+
+def _flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested ``ros__parameters`` to dotted ROS names."""
+    flat: dict[str, Any] = {}
+    for key, value in params.items():
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            flat[f'{prefix}{key}'] = value
+    return flat
+
+
+def _description(name: str) -> str:
+    section, _, key = name.rpartition('.')
+    if section in MODELS:
+        return doc_of(MODELS[section].config_class, key)
+    cls = SimConfig if name in RATE_PARAMS else DisturbanceConfig
+    return doc_of(cls, name)
+
+
+def build_from_parameters(values: Mapping[str, Any]
+                          ) -> tuple[DisturbanceConfig, ComposedDisturbance, float]:
+    """(node config, composed models, control period s) from the node's parameter values
+    (dotted names); raises a one-line ConfigError naming the bad parameter."""
+    rates = from_mapping(SimConfig, {k: values[k] for k in RATE_PARAMS if k in values})
+    config, spec = parse_ros_parameters({k: v for k, v in values.items()
+                                         if k not in RATE_PARAMS})
+    return config, build_disturbance(spec, rates.ctrl_dt_s), rates.ctrl_dt_s
+
+
+class DisturbanceNode(Node):
+    """Lockstep peer of the simulator (run it with ``wait_for_disturbance:=true``):
+
+    * every ``odom`` newer than the last is answered with exactly one ``disturbance/wrench``
+      (force N, torque N m, world frame) and one ``disturbance/wind`` (m/s, world frame), both
+      stamped with that odom's stamp; the models get the episode time (s since the episode's
+      first odom, on the control grid k dt) and the world-frame position and velocity.
+    * ``disturbance/reset`` (rcl_interfaces/srv/SetParameters, optional ints ``seed``, default
+      the ``seed`` parameter, and ``episode``, default 0) reseeds the models with
+      ``episode_seed(seed, episode)`` and makes the next odom the episode start. Before the
+      first reset the node behaves as after ``reset(seed=<seed parameter>, episode=0)``.
+    * Accepted parameter changes rebuild the models at the next reset.
+    """
+
+    def __init__(self, **kwargs):
+        # Sections such as `sine_z: {model: sine}` are named by the user, so whatever the
+        # parameter file holds is declared; the defaults of every model are declared too.
+        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
+                         **kwargs)
+        defaults = _flatten(default_ros_parameters())
+        defaults.update({k: getattr(SimConfig(), k) for k in RATE_PARAMS})
+        for name, value in defaults.items():
+            if not self.has_parameter(name):
+                self.declare_parameter(name, value, ParameterDescriptor(
+                    description=_description(name), dynamic_typing=True))
+        self.config, self.disturbance, self.dt_s = build_from_parameters(
+            self._parameter_values())
+        self._pending: tuple[DisturbanceConfig, ComposedDisturbance, float] | None = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.disturbance.reset(episode_seed(self.config.seed, 0))
+        self._episode_start_ns: int | None = None
+        self._last_ns = -1
+        self._warned_dt = False
+
+        self._wrench = WrenchStamped()
+        self._wrench.header.frame_id = 'world'
+        self._wind = Vector3Stamped()
+        self._wind.header.frame_id = 'world'
+        self._wrench_pub = self.create_publisher(WrenchStamped, 'disturbance/wrench', LOOP_QOS)
+        self._wind_pub = self.create_publisher(Vector3Stamped, 'disturbance/wind', LOOP_QOS)
+        self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+        self.create_service(SetParameters, 'disturbance/reset', self._on_reset)
+        self.get_logger().info(f'disturbance ready: {self._describe()}')
+
+    def _parameter_values(self) -> dict[str, Any]:
+        return {name: parameter_value(p.to_parameter_msg())
+                for name, p in self.get_parameters_by_prefix('').items()}
+
+    def _describe(self) -> str:
+        """The models and their parameters, for the log."""
+        parts = []
+        for name, model in zip(self.disturbance.names, self.disturbance.models):
+            params = ', '.join(f'{k}={v!r}' for k, v in dataclasses.asdict(model.config).items())
+            label = name if name == model.model_name else f'{name} = {model.model_name}'
+            parts.append(f'{label} ({model.channel}: {params})')
+        return (f'seed {self.config.seed}, dt {self.dt_s:.6g} s, '
+                + ('; '.join(parts) or 'no models (zero force and wind)'))
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = self._parameter_values()
+        values.update({p.name: parameter_value(p.to_parameter_msg()) for p in params})
+        try:
+            self._pending = build_from_parameters(values)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _on_reset(self, request, response):
+        result = SetParametersResult(successful=True)
+        response.results = [result]
+        values = {}
+        for param in request.parameters:
+            values[param.name] = parameter_value(param)
+        try:
+            unknown = sorted(set(values) - set(RESET_FIELDS))
+            if unknown:
+                raise ConfigError(f'reset parameter {unknown[0]!r} is unknown: expected one of '
+                                  f'{", ".join(RESET_FIELDS)}')
+            config = self._pending[0] if self._pending else self.config
+            seed = episode_seed(values.get('seed', config.seed), values.get('episode', 0))
+        except ConfigError as exc:
+            result.successful, result.reason = False, str(exc)
+            self.get_logger().error(f'reset rejected: {exc}')
+            return response
+        if self._pending is not None:
+            (self.config, self.disturbance, self.dt_s), self._pending = self._pending, None
+            self.get_logger().info(f'parameters changed: {self._describe()}')
+        self.disturbance.reset(seed)
+        self._episode_start_ns = None
+        return response
+
+    def _on_odom(self, msg: Odometry) -> None:
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns <= self._last_ns:
+            return
+        self._check_period(t_ns)
+        self._last_ns = t_ns
+        if self._episode_start_ns is None:
+            self._episode_start_ns = t_ns
+        # Episode time on the control grid: stamps are whole nanoseconds, so their differences
+        # jitter by 1 ns with the episode's start; k dt makes the series a function of (seed,
+        # episode, step) alone, the same as quad-rl disturbances samples.
+        step = round((t_ns - self._episode_start_ns) * 1e-9 / self.dt_s)
+        state = odometry_to_state(msg)
+        force_n, wind_mps = self.disturbance.step(
+            step * self.dt_s, DisturbanceInput(state.position_m, state.velocity_mps))
+        self._wrench.header.stamp = msg.header.stamp
+        f = self._wrench.wrench.force
+        f.x, f.y, f.z = force_n.tolist()
+        self._wind.header.stamp = msg.header.stamp
+        w = self._wind.vector
+        w.x, w.y, w.z = wind_mps.tolist()
+        self._wrench_pub.publish(self._wrench)
+        self._wind_pub.publish(self._wind)
+
+    def _check_period(self, t_ns: int) -> None:
+        """Stateful models advance one dt per odom: say so once if the stamps disagree."""
+        if self._last_ns < 0 or self._warned_dt:
+            return
+        gap_s = (t_ns - self._last_ns) * 1e-9
+        if abs(gap_s - self.dt_s) > 0.01 * self.dt_s:
+            self._warned_dt = True
+            self.get_logger().warning(
+                f'odom stamps {gap_s:.6g} s apart, but the models step {self.dt_s:.6g} s per '
+                "odom: set ctrl_freq_hz to the simulator's (or a state was missed)")
+
+
+def main(args=None):
+    sys.exit(run_node(DisturbanceNode, args))

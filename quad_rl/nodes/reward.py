@@ -1,0 +1,270 @@
+"""reward node: the training reward of every state on ``odom``, made by
+:class:`quad_rl.reward.MultiPidReward` in the mode that the one ``mode`` parameter selects.
+
+Interface (the contract users, the learner and the recorder rely on):
+
+* ``reward`` (sensor_msgs/JointState, reliable, volatile: LOOP_QOS), one message per new state
+  on ``odom`` (a stamp newer than every earlier one), published after that state arrived:
+
+  - ``header.stamp``: the odom's ``header.stamp`` (sim time of the step);
+  - ``name``: ``REWARD_NAMES`` = reward, env_reward, q_0..q_4, weight_0..weight_4;
+  - ``position``: the values in that order, float64: the training reward and D_t = 2 - e_t^k
+    (both in [q_min, 2]), each PID evaluator's Q_t^i (in [q_min, 2]) and the weight of each
+    Q in the reward (``RewardOutput.weights``: zeros in env mode, one-hot in single_pid, 1/5 in
+    mean_pid, the softmin or attention weights otherwise); ``velocity`` and ``effort`` empty.
+
+  JointState is used as a stamped list of named float64 values because no custom message can
+  be built here. The episode's first state (the first odom after ``reward/reset``) gets a
+  reward too: it starts the evaluators' integral and motion terms, as ``HoverEnv.reset()``
+  steps the reward on the initial state; a learner ignores that value. A state whose position
+  is not finite gets no message (one error line) and leaves the evaluators untouched.
+* ``reward/description`` (std_msgs/String, reliable, transient local, depth 1): JSON of
+  ``MultiPidReward.describe()`` plus ``"reset": {"seed", "episode"}`` of the last reset (null
+  before the first), published at start and after every reset, so a bag or a late joiner
+  knows how its rewards were made.
+* ``reward/reset`` (rcl_interfaces/srv/SetParameters, optional integer parameters ``seed`` and
+  ``episode``): starts an episode (evaluators reset; learned mode flushes the ended episode's
+  return-to-go targets into its buffer). The next odom is the episode's first state, so call
+  it before the simulator's ``reset``, as the controller does with ``reset_reward:=true``.
+  The service is offered only once the ``odom`` subscription has matched a publisher, so a
+  peer that waits for the service does not reset the simulator while this node is deaf.
+
+Parameters are those of :class:`RewardConfig` plus :class:`RewardNodeConfig`, fixed at start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+
+import torch
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from quad_rl.config import ConfigError, field, require
+from quad_rl.nodes.conversions import parameter_value, stamp_ns
+from quad_rl.nodes.params import declare_config
+from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.nodes.runtime import run_node
+from quad_rl.reward import NUM_EVALUATORS, MultiPidReward, RewardConfig, RewardOutput
+
+REWARD_NAMES = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]
+                + [f'weight_{i}' for i in range(NUM_EVALUATORS)])
+RESET_FIELDS = ('seed', 'episode')
+# Latched: a recorder or viewer that joins later still gets how the rewards are made.
+DESCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclasses.dataclass
+class RewardNodeConfig:
+    """Parameters of the reward node beyond the reward itself."""
+
+    weights_path: str = field('', 'learned mode: file of the attention weights and learner '
+                              'state (not the per-episode evaluator state), loaded at start '
+                              'if it exists and saved (atomically) on shutdown; empty = '
+                              'neither')
+
+    def validate(self) -> None:
+        require(isinstance(self.weights_path, str), 'weights_path', self.weights_path,
+                'a file path or an empty string')
+
+
+def reward_message(out: RewardOutput, stamp, msg: JointState | None = None) -> JointState:
+    """One reward step as the ``reward`` topic's JointState (see the module docstring)."""
+    msg = msg or JointState(name=list(REWARD_NAMES))
+    msg.header.stamp = stamp
+    msg.position = [float(out.reward), float(out.env_reward), *out.q_values.tolist(),
+                    *out.weights.tolist()]
+    return msg
+
+
+def reward_values(msg: JointState) -> dict[str, float]:
+    """The named values of a ``reward`` message, or a one-line ValueError."""
+    if list(msg.name) != REWARD_NAMES or len(msg.position) != len(REWARD_NAMES):
+        raise ValueError(f'reward message names {list(msg.name)} with {len(msg.position)} '
+                         f'values are invalid: expected {REWARD_NAMES}')
+    return dict(zip(REWARD_NAMES, msg.position))
+
+
+def mode_summary(cfg: RewardConfig, node_cfg: RewardNodeConfig) -> str:
+    """One line: the mode and the parameters that shape its rewards."""
+    parts = [f'mode={cfg.mode}', f'target_position_m={cfg.target_position_m}',
+             f'dt_s={cfg.dt_s:g}', f'k_exponent={cfg.k_exponent:g}', f'kp={cfg.kp}',
+             f'ki={cfg.ki}', f'kd={cfg.kd}', f'integral_clip={cfg.integral_clip:g}',
+             f'q_min={cfg.q_min:g}']
+    if cfg.mode == 'single_pid':
+        parts.append(f'single_pid_index={cfg.single_pid_index}')
+    elif cfg.mode == 'softmin':
+        parts.append(f'softmin_temperature={cfg.softmin_temperature:g}')
+    elif cfg.mode in ('frozen', 'learned'):
+        parts += [f'heads={cfg.heads}', f'embed_dim={cfg.embed_dim}', f'seed={cfg.seed}',
+                  f'consensus_init={cfg.consensus_init}']
+    if cfg.mode == 'learned':
+        parts += [f'learning_rate={cfg.learning_rate:g}',
+                  f'learned_discount={cfg.learned_discount:g}',
+                  f'learned_horizon_steps={cfg.learned_horizon_steps}',
+                  f'learned_buffer_size={cfg.learned_buffer_size}',
+                  f'learned_batch_size={cfg.learned_batch_size}',
+                  f'learned_update_every={cfg.learned_update_every}',
+                  f'learned_grad_clip={cfg.learned_grad_clip:g}',
+                  f'weights_path={node_cfg.weights_path!r}']
+    return ' '.join(parts)
+
+
+class RewardNode(Node):
+    """Answers every new state on ``odom`` with its reward on ``reward`` (see the module
+    docstring for the topics, the service and the message layout)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('reward', **kwargs)
+        self.cfg = declare_config(self, RewardConfig)
+        self.node_cfg = declare_config(self, RewardNodeConfig)
+        self._fixed = {f.name for cls in (RewardConfig, RewardNodeConfig)
+                       for f in dataclasses.fields(cls)}
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.reward = MultiPidReward(self.cfg)
+        self._weights_path = (Path(self.node_cfg.weights_path).expanduser()
+                              if self.node_cfg.weights_path and self.cfg.mode == 'learned'
+                              else None)
+        if self._weights_path is not None and self._weights_path.exists():
+            self._load_weights(self._weights_path)
+        self._last_stamp = -1
+        self._last_reset: dict | None = None
+        self._saved = False
+        self._msg = JointState(name=list(REWARD_NAMES))
+        self._reward_pub = self.create_publisher(JointState, 'reward', LOOP_QOS)
+        self._description_pub = self.create_publisher(String, 'reward/description',
+                                                      DESCRIPTION_QOS)
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+        self._reset_service = None
+        self._match_timer = self.create_timer(0.02, self._offer_reset)
+        self._publish_description()
+        log = self.get_logger()
+        log.info(f'reward ready: {mode_summary(self.cfg, self.node_cfg)}')
+        if self.node_cfg.weights_path and self.cfg.mode != 'learned':
+            log.warning(f'weights_path={self.node_cfg.weights_path!r} is ignored: only '
+                        f'learned mode has weights to save (mode={self.cfg.mode})')
+        elif self.cfg.mode == 'learned' and self._weights_path is None:
+            log.info('weights_path is empty: the learned attention is not saved')
+
+    # -- parameters and weights ------------------------------------------------------
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        fixed = [p.name for p in params if p.name in self._fixed]
+        if fixed:
+            return SetParametersResult(
+                successful=False, reason=f'{", ".join(fixed)} cannot change while the reward '
+                'node runs: restart it with the new value')
+        return SetParametersResult(successful=True)
+
+    def _load_weights(self, path: Path) -> None:
+        try:
+            state = torch.load(path, map_location='cpu', weights_only=True)
+            self.reward.load_state_dict(state)
+        except ConfigError as exc:
+            raise ConfigError(f'weights_path={str(path)!r} is invalid: {exc}') from None
+        except Exception as exc:  # torch.load and load_state_dict raise many kinds
+            reason = (str(exc).strip().splitlines() or [''])[0]
+            raise ConfigError(f'weights_path={str(path)!r} is invalid: cannot load it '
+                              f'({type(exc).__name__}: {reason})') from None
+        learner = self.reward.learner
+        self.get_logger().info(f'loaded learned attention from {path} ({learner.updates} '
+                               f'updates, {learner.samples} samples)')
+
+    def save_weights(self) -> None:
+        """Write the learned attention and learner state to ``weights_path`` atomically (a
+        temporary file in the same folder, then os.replace); no-op without a path."""
+        if self._weights_path is None:
+            return
+        state = self.reward.state_dict()
+        # Plain lists, so the file loads with torch.load(weights_only=True).
+        state['learner']['pending_q'] = [q.tolist() for q in state['learner']['pending_q']]
+        path = self._weights_path
+        tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, 'wb') as f:
+                torch.save(state, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            self.get_logger().error(f'cannot save learned attention to {path}: {exc}')
+            tmp.unlink(missing_ok=True)
+            return
+        learner = self.reward.learner
+        self.get_logger().info(f'saved learned attention to {path} ({learner.updates} '
+                               f'updates, {learner.samples} samples)')
+
+    # -- episode protocol ------------------------------------------------------------
+
+    def _offer_reset(self) -> None:
+        if self._odom_sub.get_publisher_count() > 0:
+            self._match_timer.cancel()
+            self._reset_service = self.create_service(SetParameters, 'reward/reset',
+                                                      self._on_reset)
+
+    def _on_reset(self, request, response):
+        result = SetParametersResult(successful=True)
+        response.results = [result]
+        values = {}
+        for param in request.parameters:
+            value = parameter_value(param)
+            if param.name not in RESET_FIELDS:
+                result.successful = False
+                result.reason = (f'reset parameter {param.name!r} is unknown: expected one of '
+                                 f'{", ".join(RESET_FIELDS)}')
+            elif not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                result.successful = False
+                result.reason = (f'reset parameter {param.name}={value!r} is invalid: '
+                                 'expected an integer >= 0')
+            if not result.successful:
+                self.get_logger().error(result.reason)
+                return response
+            values[param.name] = value
+        self.reward.reset()
+        self._last_reset = {name: values.get(name) for name in RESET_FIELDS}
+        self._publish_description()
+        return response
+
+    def _publish_description(self) -> None:
+        info = self.reward.describe()
+        info['reset'] = self._last_reset
+        self._description_pub.publish(String(data=json.dumps(info)))
+
+    # -- lockstep --------------------------------------------------------------------
+
+    def _on_odom(self, msg: Odometry) -> None:
+        t = stamp_ns(msg.header.stamp)
+        if t <= self._last_stamp:
+            return
+        self._last_stamp = t
+        p = msg.pose.pose.position
+        try:
+            out = self.reward.step((p.x, p.y, p.z))
+        except (ValueError, FloatingPointError) as exc:
+            self.get_logger().error(f'no reward for the state at t={t * 1e-9:.6f} s: {exc}')
+            return
+        self._reward_pub.publish(reward_message(out, msg.header.stamp, self._msg))
+
+    def destroy_node(self):
+        if not self._saved:
+            self._saved = True
+            self.save_weights()
+        return super().destroy_node()
+
+
+def main(args=None):
+    # One process per node and tensors of 5 tokens: a thread team only adds latency.
+    torch.set_num_threads(1)
+    sys.exit(run_node(RewardNode, args))

@@ -1,0 +1,45 @@
+"""The in-process hover env honours the gymnasium contract."""
+
+import warnings
+
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+
+
+def test_passes_the_gymnasium_env_checker_without_warnings():
+    env = HoverEnv()
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        check_env(env, skip_render_check=True)
+
+
+def test_starts_within_the_start_radius_and_is_seeded():
+    env = HoverEnv()
+    a = [env.reset(seed=s)[1]['distance_m'] for s in range(20)]
+    b = [env.reset(seed=s)[1]['distance_m'] for s in range(20)]
+    assert a == b and max(a) <= 0.5 and len(set(a)) == 20
+
+
+def test_time_limit_truncates_and_leaving_the_envelope_terminates():
+    env = HoverEnv(HoverTaskConfig(start_radius_m=0.0, episode_s=1.0))
+    env.reset(seed=0)
+    for step in range(30):
+        # Zero action is hover rpm: stays inside the envelope until the time limit.
+        _, _, terminated, truncated, _ = env.step(np.zeros(4))
+        assert not terminated
+        assert truncated == (step == 29)
+    env.reset(seed=0)
+    for _ in range(300):
+        _, _, terminated, truncated, info = env.step(np.ones(4))  # full climb
+        if terminated:
+            break
+    assert terminated and not truncated
+
+
+def test_observation_carries_the_action_history():
+    env = HoverEnv(HoverTaskConfig(action_history_steps=3))
+    env.reset(seed=0)
+    obs, *_ = env.step(np.array([0.5, -0.5, 0.25, 0.0]))
+    assert np.allclose(obs[12:16], [0.5, -0.5, 0.25, 0.0]) and np.allclose(obs[16:], 0.0)

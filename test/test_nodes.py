@@ -1,0 +1,128 @@
+"""The simulator and controller nodes over real topics, in an isolated domain."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from nav_msgs.msg import Odometry
+from rcl_interfaces.srv import SetParameters
+from sensor_msgs.msg import JointState
+
+from quad_rl.config import episode_seed
+from quad_rl.flight import fly
+from quad_rl.graph import fly_over_topics, node_executable, share_dir
+from quad_rl.nodes.conversions import parameter, rotor_message, stamp_ns
+from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
+from quad_rl.pid_control import CascadedPid, PidConfig
+
+
+@pytest.mark.parametrize('name', ['simulator', 'controller', 'quad-rl'])
+def test_ros2_run_executables_are_installed(name):
+    path = node_executable(name)
+    assert path.parent.parts[-2:] == ('lib', 'quad_rl') and path.stat().st_mode & 0o111
+
+
+@pytest.mark.slow
+def test_nodes_run_from_their_parameter_files_and_fly_an_episode(ros_env):
+    config = share_dir() / 'config'
+    sim = subprocess.Popen([str(node_executable('simulator')), '--ros-args', '--params-file',
+                            str(config / 'simulator.yaml')], env=ros_env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        ctrl = subprocess.run([str(node_executable('controller')), '--ros-args', '--params-file',
+                               str(config / 'controller.yaml'), '-p', 'episode_steps:=30'],
+                              env=ros_env, capture_output=True, text=True, timeout=60)
+    finally:
+        sim.terminate()
+        _, sim_err = sim.communicate(timeout=10)
+    assert ctrl.returncode == 0, ctrl.stderr
+    assert 'episode 0 done after 30 steps' in ctrl.stderr
+    assert 'simulator ready: 240 Hz physics, 30 Hz control' in sim_err
+
+
+@pytest.mark.slow
+def test_pid_over_topics_reaches_the_target_within_2cm_after_3s(ros_env, tmp_path):
+    traj = fly_over_topics({'initial_position_m': [0.0, 0.0, 0.1]},
+                           {'target_position_m': [0.0, 0.0, 1.0], 'episode_steps': 120},
+                           log_dir=tmp_path)
+    t = traj[:, 0] - traj[0, 0]
+    error = np.linalg.norm(traj[:, 1:] - [0.0, 0.0, 1.0], axis=1)
+    assert len(traj) == 121 and error[0] == pytest.approx(0.9)
+    assert np.all(error[t >= 3.0 - 1e-9] < 0.02)
+
+
+def in_process_twin(sim_params: dict, episodes: int, steps: int) -> np.ndarray:
+    sim = QuadrotorSim(SimConfig(**sim_params))
+    pid = CascadedPid(PidConfig(), sim.cfg)
+    return np.concatenate([fly(sim, pid, steps, seed=episode_seed(0, ep))
+                           for ep in range(episodes)])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('composed', [False, True], ids=['multi-process', 'composed'])
+def test_flight_over_topics_matches_the_in_process_flight(ros_env, tmp_path, composed):
+    # Random starts and two episodes, so seeding and the reset protocol are covered too.
+    sim_params = {'initial_position_m': [0.0, 0.0, 0.8], 'initial_position_noise_m': 0.3}
+    traj = fly_over_topics(sim_params, {'episodes': 2, 'episode_steps': 90},
+                           composed=composed, log_dir=tmp_path)
+    twin = in_process_twin(sim_params, episodes=2, steps=90)
+    assert traj.shape == (2 * 91, 4)
+    assert not np.allclose(twin[0], twin[91])  # the episodes start apart
+    assert np.max(np.abs(traj[:, 1:] - twin)) <= 1e-9
+    # Sim time moves on by one control period per step and per reset, never back.
+    assert np.allclose(np.diff(traj[:, 0]), 1 / 30, atol=1e-9)
+
+
+@pytest.mark.parametrize('param, value', [('mass_kg', '-0.027'), ('ctrl_freq_hz', '7'),
+                                          ('kf', 'nan')])
+def test_a_bad_parameter_is_a_one_line_error_and_exit_status_2(ros_env, param, value):
+    proc = subprocess.run([str(node_executable('simulator')), '--ros-args', '-p',
+                           f'{param}:={value}'], env=ros_env, capture_output=True, text=True,
+                          timeout=30)
+    errors = [line for line in proc.stderr.splitlines() if 'ERROR' in line]
+    assert proc.returncode == 2
+    assert len(errors) == 1 and 'is invalid' in errors[0], proc.stderr
+    assert ('pyb_freq_hz' if param == 'ctrl_freq_hz' else param) in errors[0]
+    assert 'Traceback' not in proc.stderr
+
+
+def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):
+    from quad_rl.nodes.runtime import spin
+    from quad_rl.nodes.simulator import SimulatorNode
+
+    sim = SimulatorNode(context=rclpy_context)
+    client_node = sim.create_client(SetParameters, 'reset')
+    states: list[Odometry] = []
+    sim.create_subscription(Odometry, 'odom', states.append, LOOP_QOS)
+    cmd_pub = sim.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
+
+    def wait_for(n: int) -> None:
+        deadline = time.monotonic() + 5
+        while len(states) < n and time.monotonic() < deadline:
+            spin([sim], context=rclpy_context, timeout_s=0.05)
+
+    future = client_node.call_async(SetParameters.Request(parameters=[parameter('seed', 1)]))
+    wait_for(1)
+    assert future.done() and future.result().results[0].successful and len(states) == 1
+    stamp = states[-1].header.stamp
+    for bad in ([float('nan')] * 4, [-100.0] * 4, [1.0] * 3):
+        msg = rotor_message(np.zeros(4), stamp)
+        msg.velocity = bad
+        cmd_pub.publish(msg)
+        wait_for(2)
+        assert len(states) == 1  # rejected: no step
+    hover = np.full(4, SimConfig().hover_rpm * RPM_TO_RAD_S)
+    early = rotor_message(hover, Time(sec=stamp.sec, nanosec=stamp.nanosec + 1))
+    cmd_pub.publish(early)
+    wait_for(2)
+    assert len(states) == 1
+    cmd_pub.publish(rotor_message(hover, stamp))
+    wait_for(2)
+    assert len(states) == 2
+    assert stamp_ns(states[1].header.stamp) - stamp_ns(stamp) == 1_000_000_000 // 30
+    sim.destroy_node()

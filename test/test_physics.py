@@ -1,0 +1,179 @@
+"""The simulator core against the physics it models (DESIGN.md §5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from quad_rl.config import ConfigError
+from quad_rl.physics import (RPM_TO_RAD_S, QuadrotorSim, SimConfig, drag_force_n,
+                             ground_effect_gain, hover_rpm_at)
+
+
+def make_sim(**overrides) -> QuadrotorSim:
+    return QuadrotorSim(SimConfig(**overrides))
+
+
+def step_rpm(sim: QuadrotorSim, rpm):
+    """Step with rotor speeds given in rpm (the constants' unit); the sim takes rad/s."""
+    return sim.step(np.asarray(rpm, float) * RPM_TO_RAD_S)
+
+
+def test_cf2x_constants_give_the_known_hover_and_max_rpm():
+    cfg = SimConfig()
+    assert cfg.hover_rpm == pytest.approx(14468, abs=1)
+    assert cfg.max_rpm == pytest.approx(21703, abs=1)
+
+
+def test_hover_rpm_holds_altitude_within_a_millimetre_for_one_second():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0])
+    sim = QuadrotorSim(cfg)
+    rpm = hover_rpm_at(1.0, cfg)
+    for _ in range(cfg.ctrl_freq_hz):
+        state = step_rpm(sim, [rpm] * 4)
+    assert abs(state.position_m[2] - 1.0) < 1e-3
+    assert np.allclose(state.position_m[:2], 0.0, atol=1e-9)
+
+
+def test_hover_needs_the_ground_effect_term_to_hold_still_at_one_metre():
+    # Without it (plain mg/4kF) the 0.04 % of extra thrust at 1 m would be measurable.
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0])
+    assert hover_rpm_at(1.0, cfg) < cfg.hover_rpm
+    assert hover_rpm_at(1.0, SimConfig(ground_effect=False)) == cfg.hover_rpm
+
+
+def test_free_fall_with_rotors_off_matches_g():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 20.0])
+    sim = QuadrotorSim(cfg)
+    steps = cfg.ctrl_freq_hz
+    for _ in range(steps):
+        state = step_rpm(sim, [0.0] * 4)
+    t = steps * cfg.ctrl_dt_s
+    dt = 1.0 / cfg.pyb_freq_hz
+    n = steps * cfg.substeps
+    assert state.velocity_mps[2] == pytest.approx(-cfg.gravity_mps2 * t, rel=1e-9)
+    # PyBullet integrates semi-implicitly: z drops g dt^2 n (n + 1) / 2 after n steps,
+    # which is g t^2 / 2 up to g t dt / 2.
+    assert state.position_m[2] == pytest.approx(20.0 - cfg.gravity_mps2 * dt ** 2 * n * (n + 1)
+                                                / 2, abs=1e-9)
+    assert abs(state.position_m[2] - (20.0 - 0.5 * cfg.gravity_mps2 * t ** 2)) <= (
+        cfg.gravity_mps2 * t * dt)
+
+
+def test_yaw_torque_imbalance_spins_the_right_way():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0])
+    sim = QuadrotorSim(cfg)
+    hover = hover_rpm_at(1.0, cfg)
+    # Rotors 1 and 3 push the body counter-clockwise (seen from above): speeding them up and
+    # slowing 0 and 2 at equal total thrust must give a positive yaw rate, about z only.
+    delta = 0.05 * hover
+    up, down = math.sqrt(hover ** 2 + delta ** 2), math.sqrt(hover ** 2 - delta ** 2)
+    for _ in range(10):
+        state = step_rpm(sim, [down, up, down, up])
+    assert state.angular_velocity_rad_s[2] > 0.1
+    assert np.all(np.abs(state.angular_velocity_rad_s[:2]) < 1e-6)
+    yaw_torque = 2 * cfg.km * (up ** 2 - down ** 2)
+    expected_rate = yaw_torque / cfg.izz_kg_m2 * 10 * cfg.ctrl_dt_s
+    assert state.angular_velocity_rad_s[2] == pytest.approx(expected_rate, rel=1e-3)
+
+
+def test_drag_opposes_airspeed_and_vanishes_without_it():
+    cfg = SimConfig()
+    rpm = np.full(4, cfg.hover_rpm)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        rotation = q * np.sign(np.linalg.det(q))
+        airspeed = rng.normal(size=3)
+        force = drag_force_n(rotation, rpm, airspeed, cfg.kd_xy, cfg.kd_z)
+        assert force @ airspeed < 0
+        assert np.allclose(drag_force_n(rotation, rpm, np.zeros(3), cfg.kd_xy, cfg.kd_z), 0.0)
+    # Level flight along body x: kD_xy times the summed rotor speed in rad/s.
+    force = drag_force_n(np.eye(3), rpm, np.array([1.0, 0, 0]), cfg.kd_xy, cfg.kd_z)
+    assert force[0] == pytest.approx(-cfg.kd_xy * 4 * cfg.hover_rpm * 2 * math.pi / 60)
+
+
+def test_drag_in_the_simulator_uses_airspeed_so_wind_pushes_a_body_at_rest():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0])
+    sim = QuadrotorSim(cfg)
+    sim.set_disturbance(wind_mps=[2.0, 0.0, 0.0])
+    state = step_rpm(sim, [hover_rpm_at(1.0, cfg)] * 4)
+    assert state.velocity_mps[0] > 0
+    calm = step_rpm(make_sim(initial_position_m=[0.0, 0.0, 1.0]),
+                    [hover_rpm_at(1.0, cfg)] * 4)
+    assert calm.velocity_mps[0] == 0.0
+
+
+def test_ground_effect_raises_thrust_near_the_ground_and_not_at_one_metre():
+    cfg = SimConfig()
+    near = ground_effect_gain(np.array([0.05]), cfg)[0]
+    far = ground_effect_gain(np.array([1.0]), cfg)[0]
+    assert near > 0.1
+    assert far < 1e-3
+    # Below the clip height the gain stops growing.
+    assert ground_effect_gain(np.array([0.001]), cfg)[0] == pytest.approx(
+        ground_effect_gain(np.array([cfg.ground_effect_min_height_m]), cfg)[0])
+    # In the simulator: same rotor speed, more upward acceleration near the floor.
+    low = step_rpm(make_sim(initial_position_m=[0.0, 0.0, 0.05]), [cfg.hover_rpm] * 4)
+    low_off = step_rpm(make_sim(initial_position_m=[0.0, 0.0, 0.05],
+                       ground_effect=False), [cfg.hover_rpm] * 4)
+    expected = ground_effect_gain(np.array([0.05]), cfg)[0] * cfg.gravity_mps2 * cfg.ctrl_dt_s
+    assert low_off.velocity_mps[2] == pytest.approx(0.0, abs=1e-12)
+    assert low.velocity_mps[2] == pytest.approx(expected, rel=0.02)
+
+
+def test_constant_world_force_accelerates_the_body_at_f_over_m():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0], drag=False)
+    sim = QuadrotorSim(cfg)
+    sim.set_disturbance(force_n=[0.01, 0.0, 0.0])
+    rpm = hover_rpm_at(1.0, cfg)
+    for _ in range(cfg.ctrl_freq_hz):
+        state = step_rpm(sim, [rpm] * 4)
+    assert state.velocity_mps[0] == pytest.approx(0.01 / cfg.mass_kg * 1.0, rel=1e-6)
+    assert np.allclose(state.angular_velocity_rad_s, 0.0, atol=1e-9)
+
+
+def test_motor_lag_follows_a_first_order_step_response():
+    tau = 0.05
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0], motor_time_constant_s=tau)
+    sim = QuadrotorSim(cfg)
+    start, target = cfg.hover_rpm, cfg.hover_rpm * 1.1
+    state = step_rpm(sim, [target] * 4)
+    expected = target + (start - target) * math.exp(-cfg.ctrl_dt_s / tau)
+    assert state.rotor_rpm == pytest.approx(np.full(4, expected), rel=1e-12)
+
+
+def test_reset_with_a_seed_is_reproducible_and_random_across_seeds():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0], initial_position_noise_m=0.3,
+                    initial_rpy_noise_rad=0.1)
+    sim = QuadrotorSim(cfg)
+    a = sim.reset(seed=7).position_m
+    b = sim.reset(seed=7).position_m
+    c = sim.reset(seed=8).position_m
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.all(np.abs(a - [0.0, 0.0, 1.0]) <= 0.3)
+
+
+@pytest.mark.parametrize('overrides, name', [
+    ({'mass_kg': -0.027}, 'mass_kg'),
+    ({'pyb_freq_hz': 240, 'ctrl_freq_hz': 7}, 'pyb_freq_hz'),
+    ({'kf': float('nan')}, 'kf'),
+    ({'initial_position_m': [0.0, 0.0]}, 'initial_position_m'),
+    ({'motor_time_constant_s': -1.0}, 'motor_time_constant_s'),
+])
+def test_bad_parameters_are_one_line_errors_naming_them(overrides, name):
+    with pytest.raises(ConfigError) as err:
+        QuadrotorSim(SimConfig(**overrides))
+    message = str(err.value)
+    assert message.startswith(f'{name}=') and '\n' not in message
+
+
+@pytest.mark.parametrize('command', [[float('nan')] * 4, [-1.0, 0, 0, 0], [1.0, 2.0]])
+def test_bad_rotor_commands_are_rejected_and_the_state_is_untouched(command):
+    sim = make_sim(initial_position_m=[0.0, 0.0, 1.0])
+    before = sim.state.position_m.copy()
+    with pytest.raises(ValueError, match='rotor command'):
+        sim.step(command)
+    assert np.array_equal(sim.state.position_m, before) and sim.step_count == 0
