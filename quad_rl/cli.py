@@ -28,8 +28,8 @@ def _fly(args) -> int:
     pid_cfg, _ = split_params(ctrl_params, (PidConfig, EpisodeConfig), 'controller')
     mode = 'composed' if args.composed else 'multi-process'
     print(f'flying the PID controller against the simulator over ROS 2 topics ({mode})...')
-    traj = fly_over_topics(sim_params, ctrl_params, composed=args.composed,
-                           log_dir=Path(args.out) / 'logs')
+    traj, _ = fly_over_topics(sim_params, ctrl_params, composed=args.composed,
+                              log_dir=Path(args.out) / 'logs')
     out = Path(args.out)
     write_atomically(out / 'flight.csv', lambda tmp: np.savetxt(
         tmp, traj, delimiter=',', header='t_s,x_m,y_m,z_m', comments=''))

@@ -108,7 +108,8 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
                     domain_id: int | None = None):
     """Fly the controller against the simulator over real topics, as two processes (the
     installed executables) or composed in this process, and return the odom stream seen by a
-    third node: an (n, 1 + 3) array of (sim time s, x, y, z), one row per state."""
+    third node: an (n, 1 + 3) array of (sim time s, x, y, z), one row per state, and the
+    control steps per second of wall time that the observer saw."""
     import rclpy
 
     from quad_rl.nodes.runtime import spin
@@ -156,7 +157,7 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
             raise RuntimeError(f'flight over topics failed: controller status {status}, '
                                f'{len(recorder.rows)}/{expected} states received'
                                + (f' (logs in {log_dir})' if log_dir else ''))
-        return recorder.array()
+        return recorder.array(), recorder.steps_per_s()
     finally:
         recorder.destroy_node()
         rclpy.try_shutdown(context=context)

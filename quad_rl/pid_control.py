@@ -7,7 +7,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from quad_rl.config import field, require_non_negative, require_positive, require_vector
 from quad_rl.physics import RPM_TO_RAD_S, QuadState, SimConfig
@@ -88,7 +87,7 @@ class CascadedPid:
         x_axis = np.cross(y_axis, z_axis)
         target_rot = np.column_stack([x_axis, y_axis, z_axis])
 
-        rpy = Rotation.from_matrix(rot).as_euler('XYZ')
+        rpy = state.rpy_rad()
         rot_err_m = target_rot.T @ rot - rot.T @ target_rot
         rot_err = np.array([rot_err_m[2, 1], rot_err_m[0, 2], rot_err_m[1, 0]])
         rate = np.zeros(3) if self._last_rpy is None else (rpy - self._last_rpy) / self.dt_s

@@ -20,10 +20,12 @@ class TrajectoryRecorder(Node):
         super().__init__('trajectory_recorder', **kwargs)
         self.expected = expected
         self.rows: list[tuple[float, float, float, float]] = []
+        self.arrival_s: list[float] = []  # monotonic wall time each state arrived
         self.done = Future()
         self._sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
+        self.arrival_s.append(time.monotonic())
         p = msg.pose.pose.position
         self.rows.append((stamp_ns(msg.header.stamp) * 1e-9, p.x, p.y, p.z))
         if len(self.rows) >= self.expected and not self.done.done():
@@ -37,6 +39,10 @@ class TrajectoryRecorder(Node):
                 raise TimeoutError(f'no odom publisher matched after {timeout_s} s: the '
                                    'simulator did not start (see its log)')
             time.sleep(0.01)
+
+    def steps_per_s(self) -> float:
+        """Lockstep rate seen by this observer, first to last state."""
+        return (len(self.arrival_s) - 1) / (self.arrival_s[-1] - self.arrival_s[0])
 
     def array(self) -> np.ndarray:
         return np.array(self.rows).reshape(-1, 4)

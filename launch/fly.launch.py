@@ -1,0 +1,20 @@
+"""Launch the simulator and the PID controller (for full ROS 2 installs with ros2 launch)."""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import SetEnvironmentVariable
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    config = os.path.join(get_package_share_directory('quad_rl'), 'config')
+    return LaunchDescription([
+        SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                               os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')),
+        Node(package='quad_rl', executable='simulator', name='simulator', output='screen',
+             parameters=[os.path.join(config, 'simulator.yaml')]),
+        Node(package='quad_rl', executable='controller', name='controller', output='screen',
+             parameters=[os.path.join(config, 'controller.yaml')]),
+    ])

@@ -1,0 +1,69 @@
+"""Control steps per second of the core, the in-process env and the ROS graph, as ratios to
+the in-process env (same machine, same run)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
+
+
+def _rate(fn, steps: int) -> float:
+    start = time.perf_counter()
+    fn(steps)
+    return steps / (time.perf_counter() - start)
+
+
+def bench_core(steps: int) -> float:
+    sim = QuadrotorSim(SimConfig(initial_position_m=[0.0, 0.0, 1.0]))
+    hover = np.full(4, sim.cfg.hover_rpm * RPM_TO_RAD_S)
+
+    def run(n):
+        for _ in range(n):
+            sim.step(hover)
+    return _rate(run, steps)
+
+
+def bench_core_pid(steps: int) -> float:
+    from quad_rl.flight import fly
+    from quad_rl.pid_control import CascadedPid, PidConfig
+    sim = QuadrotorSim(SimConfig())
+    pid = CascadedPid(PidConfig(), sim.cfg)
+    return _rate(lambda n: fly(sim, pid, n, seed=0), steps)
+
+
+def bench_env(steps: int) -> float:
+    from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+    env = HoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0))
+    env.reset(seed=0)
+    action = np.zeros(4, np.float32)
+
+    def run(n):
+        for _ in range(n):
+            env.step(action)
+    return _rate(run, steps)
+
+
+def bench_graph(steps: int, composed: bool) -> float:
+    from quad_rl.graph import fly_over_topics
+    _, rate = fly_over_topics({}, {'episode_steps': steps}, composed=composed)
+    return rate
+
+
+def run_benchmarks(steps: int = 3000) -> dict[str, float]:
+    """Print and return steps/s of each way of running a control step."""
+    cases = [('(a) core simulator alone', lambda: bench_core(steps)),
+             ('    core + PID in-process (the graph\'s twin)', lambda: bench_core_pid(steps)),
+             ('(b) in-process hover env', lambda: bench_env(steps)),
+             ('(c) controller <-> simulator, two processes', lambda: bench_graph(steps, False)),
+             ('(d) controller <-> simulator, composed', lambda: bench_graph(steps, True))]
+    rates = {}
+    for name, case in cases:
+        rates[name] = case()
+    reference = rates['(b) in-process hover env']
+    print(f'{"case":46s} {"steps/s":>9s} {"vs (b)":>7s}')
+    for name, rate in rates.items():
+        print(f'{name:46s} {rate:9.0f} {rate / reference:7.2f}')
+    return rates
