@@ -28,6 +28,8 @@ setup(
         'console_scripts': [
             'simulator = quad_rl.nodes.simulator:main',
             'controller = quad_rl.nodes.controller:main',
+            'disturbance = quad_rl.nodes.disturbance:main',
+            'reward = quad_rl.nodes.reward:main',
             'quad-rl = quad_rl.cli:main',
         ],
     },

@@ -112,7 +112,7 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
     control steps per second of wall time that the observer saw."""
     import rclpy
 
-    from quad_rl.nodes.runtime import spin
+    from quad_rl.nodes.runtime import spin, wait_until
     from quad_rl.nodes.trajectory import TrajectoryRecorder
 
     env = apply_ros_environment(domain_id)
@@ -139,19 +139,21 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
         else:
             sim_cmd = [str(node_executable('simulator'))] + params_args(overrides=sim_params)
             ctrl_cmd = [str(node_executable('controller'))] + params_args(overrides=ctrl_params)
-            with node_processes([sim_cmd], env, log_dir) as (sim_proc,):
-                recorder.wait_for_publisher(timeout_s=10.0)
+            with node_processes([sim_cmd], env, log_dir):
+                if not wait_until(lambda: recorder.publisher_count() > 0, 10.0):
+                    raise TimeoutError('no odom publisher matched after 10 s: the simulator '
+                                       'did not start' + (f' (see {log_dir})' if log_dir else ''))
                 with node_processes([ctrl_cmd], env, log_dir) as (ctrl_proc,):
-                    deadline = time.monotonic() + timeout_s
-                    exited = None
-                    # Until every state is in, the controller is gone for a second, or time
-                    # is up: a failed controller does not cost the whole timeout.
-                    while not recorder.done.done() and time.monotonic() < deadline:
-                        spin([recorder], context=context, timeout_s=0.2)
-                        if exited is None and ctrl_proc.poll() is not None:
-                            exited = time.monotonic()
-                        if exited is not None and time.monotonic() - exited > 1.0:
-                            break
+                    exited = []
+
+                    def controller_gone() -> bool:
+                        # A failed controller does not cost the whole timeout; a finished
+                        # one leaves a second for its last states to arrive.
+                        if not exited and ctrl_proc.poll() is not None:
+                            exited.append(time.monotonic())
+                        return bool(exited) and time.monotonic() - exited[0] > 1.0
+                    spin([recorder], context=context, timeout_s=timeout_s,
+                         stop=controller_gone)
                     status = ctrl_proc.wait(timeout=10.0)
         if status != 0 or not recorder.done.done():
             raise RuntimeError(f'flight over topics failed: controller status {status}, '

@@ -97,9 +97,18 @@ class DisturbanceNode(Node):
         self._wind.header.frame_id = 'world'
         self._wrench_pub = self.create_publisher(WrenchStamped, 'disturbance/wrench', LOOP_QOS)
         self._wind_pub = self.create_publisher(Vector3Stamped, 'disturbance/wind', LOOP_QOS)
-        self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
-        self.create_service(SetParameters, 'disturbance/reset', self._on_reset)
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+        # The reset service appears only once the simulator is connected both ways: the
+        # simulator publishes an episode's first state once, and waits for our answer to it.
+        self._match_timer = self.create_timer(0.02, self._offer_reset)
         self.get_logger().info(f'disturbance ready: {self._describe()}')
+
+    def _offer_reset(self) -> None:
+        if (self._odom_sub.get_publisher_count() > 0
+                and self._wrench_pub.get_subscription_count() > 0
+                and self._wind_pub.get_subscription_count() > 0):
+            self._match_timer.cancel()
+            self.create_service(SetParameters, 'disturbance/reset', self._on_reset)
 
     def _parameter_values(self) -> dict[str, Any]:
         return {name: parameter_value(p.to_parameter_msg())

@@ -13,27 +13,37 @@ from rclpy.task import Future
 from quad_rl.config import ConfigError
 
 
-def spin(nodes, context=None, timeout_s: float | None = None) -> None:
-    """Spin nodes on one EventsExecutor until Ctrl-C, shutdown, or until every node that has a
-    ``done`` future has completed it (or ``timeout_s`` has passed)."""
+def spin(nodes, context=None, timeout_s: float | None = None, stop=None) -> None:
+    """Spin nodes on one EventsExecutor until Ctrl-C, shutdown, ``timeout_s``, ``stop()``
+    returning true, or until every node that has a ``done`` future has completed it."""
+    context = context or rclpy.get_default_context()
     executor = EventsExecutor(context=context)
     for node in nodes:
         executor.add_node(node)
     futures = [node.done for node in nodes if getattr(node, 'done', None) is not None]
     forever = Future()
-    context = context or rclpy.get_default_context()
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
     try:
         # EventsExecutor waits forever (deaf to Ctrl-C) when given no timeout, so spin in
         # short slices and check the futures, the context and the deadline in between.
         while context.ok() and (deadline is None or time.monotonic() < deadline):
             pending = [f for f in futures if not f.done()]
-            if futures and not pending:
+            if (futures and not pending) or (stop is not None and stop()):
                 break
             executor.spin_until_future_complete(pending[0] if pending else forever,
-                                                timeout_sec=0.2)
+                                                timeout_sec=0.1)
     finally:
         executor.shutdown()
+
+
+def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
+    """Poll ``condition`` (a DDS matching count, say: it needs no executor) until it holds."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(poll_s)
+    return True
 
 
 def run_node(factory, args=None) -> int:

@@ -31,14 +31,8 @@ class TrajectoryRecorder(Node):
         if len(self.rows) >= self.expected and not self.done.done():
             self.done.set_result(len(self.rows))
 
-    def wait_for_publisher(self, timeout_s: float) -> None:
-        """Block until the simulator's odom publisher is matched, so no state is missed."""
-        deadline = time.monotonic() + timeout_s
-        while self._sub.get_publisher_count() == 0:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f'no odom publisher matched after {timeout_s} s: the '
-                                   'simulator did not start (see its log)')
-            time.sleep(0.01)
+    def publisher_count(self) -> int:
+        return self._sub.get_publisher_count()
 
     def steps_per_s(self) -> float:
         """Lockstep rate seen by this observer, first to last state."""
