@@ -105,7 +105,7 @@ def node_processes(commands: list[list[str]], env: dict[str, str], log_dir: Path
 
 def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
                     timeout_s: float = 120.0, log_dir: Path | None = None,
-                    domain_id: int | None = None):
+                    domain_id: int | None = None, namespace: str | None = None):
     """Fly the controller against the simulator over real topics, as two processes (the
     installed executables) or composed in this process, and return the odom stream seen by a
     third node: an (n, 1 + 3) array of (sim time s, x, y, z), one row per state, and the
@@ -120,16 +120,17 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
-        recorder = TrajectoryRecorder(expected, context=context)
+        ns = {'namespace': namespace} if namespace else {}
+        recorder = TrajectoryRecorder(expected, context=context, **ns)
         if composed:
             from rclpy.parameter import Parameter
 
             from quad_rl.nodes.controller import ControllerNode
             from quad_rl.nodes.simulator import SimulatorNode
             sim = SimulatorNode(context=context, parameter_overrides=[
-                Parameter(k, value=v) for k, v in sim_params.items()])
+                Parameter(k, value=v) for k, v in sim_params.items()], **ns)
             ctrl = ControllerNode(context=context, parameter_overrides=[
-                Parameter(k, value=v) for k, v in ctrl_params.items()])
+                Parameter(k, value=v) for k, v in ctrl_params.items()], **ns)
             try:
                 spin([recorder, sim, ctrl], context=context, timeout_s=timeout_s)
             finally:
@@ -137,8 +138,10 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
                 sim.destroy_node()
             status = ctrl.exit_status
         else:
-            sim_cmd = [str(node_executable('simulator'))] + params_args(overrides=sim_params)
-            ctrl_cmd = [str(node_executable('controller'))] + params_args(overrides=ctrl_params)
+            sim_cmd = [str(node_executable('simulator'))] + params_args(
+                overrides=sim_params, namespace=namespace)
+            ctrl_cmd = [str(node_executable('controller'))] + params_args(
+                overrides=ctrl_params, namespace=namespace)
             with node_processes([sim_cmd], env, log_dir):
                 if not wait_until(lambda: recorder.publisher_count() > 0, 10.0):
                     raise TimeoutError('no odom publisher matched after 10 s: the simulator '

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+import uuid
 
 import pytest
 
@@ -18,6 +19,12 @@ def ros_env(monkeypatch) -> dict[str, str]:
     for key, value in env.items():
         monkeypatch.setenv(key, value)
     return dict(os.environ)
+
+
+@pytest.fixture
+def ros_namespace() -> str:
+    """A namespace of its own, so even a run that drew the same domain id cannot cross."""
+    return f'/t{uuid.uuid4().hex[:12]}'
 
 
 @pytest.fixture

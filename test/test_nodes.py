@@ -46,10 +46,11 @@ def test_nodes_run_from_their_parameter_files_and_fly_an_episode(ros_env):
 
 
 @pytest.mark.slow
-def test_pid_over_topics_reaches_the_target_within_2cm_after_3s(ros_env, tmp_path):
+def test_pid_over_topics_reaches_the_target_within_2cm_after_3s(
+        ros_env, ros_namespace, tmp_path):
     traj, _ = fly_over_topics({'initial_position_m': [0.0, 0.0, 0.1]},
                               {'target_position_m': [0.0, 0.0, 1.0], 'episode_steps': 120},
-                              log_dir=tmp_path)
+                              log_dir=tmp_path, namespace=ros_namespace)
     t = traj[:, 0] - traj[0, 0]
     error = np.linalg.norm(traj[:, 1:] - [0.0, 0.0, 1.0], axis=1)
     assert len(traj) == 121 and error[0] == pytest.approx(0.9)
@@ -65,11 +66,12 @@ def in_process_twin(sim_params: dict, episodes: int, steps: int) -> np.ndarray:
 
 @pytest.mark.slow
 @pytest.mark.parametrize('composed', [False, True], ids=['multi-process', 'composed'])
-def test_flight_over_topics_matches_the_in_process_flight(ros_env, tmp_path, composed):
+def test_flight_over_topics_matches_the_in_process_flight(ros_env, ros_namespace, tmp_path,
+                                                          composed):
     # Random starts and two episodes, so seeding and the reset protocol are covered too.
     sim_params = {'initial_position_m': [0.0, 0.0, 0.8], 'initial_position_noise_m': 0.3}
     traj, _ = fly_over_topics(sim_params, {'episodes': 2, 'episode_steps': 90},
-                              composed=composed, log_dir=tmp_path)
+                              composed=composed, log_dir=tmp_path, namespace=ros_namespace)
     twin = in_process_twin(sim_params, episodes=2, steps=90)
     assert traj.shape == (2 * 91, 4)
     assert not np.allclose(twin[0], twin[91])  # the episodes start apart

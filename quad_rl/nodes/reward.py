@@ -40,6 +40,7 @@ import os
 import sys
 from pathlib import Path
 
+import rclpy.logging
 import torch
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
@@ -190,6 +191,7 @@ class RewardNode(Node):
         # Plain lists, so the file loads with torch.load(weights_only=True).
         state['learner']['pending_q'] = [q.tolist() for q in state['learner']['pending_q']]
         path = self._weights_path
+        log = self._shutdown_safe_logger()
         tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -199,12 +201,19 @@ class RewardNode(Node):
                 os.fsync(f.fileno())
             os.replace(tmp, path)
         except OSError as exc:
-            self.get_logger().error(f'cannot save learned attention to {path}: {exc}')
+            log.error(f'cannot save learned attention to {path}: {exc}')
             tmp.unlink(missing_ok=True)
             return
         learner = self.reward.learner
-        self.get_logger().info(f'saved learned attention to {path} ({learner.updates} '
-                               f'updates, {learner.samples} samples)')
+        log.info(f'saved learned attention to {path} ({learner.updates} updates, '
+                 f'{learner.samples} samples)')
+
+    def _shutdown_safe_logger(self):
+        # After Ctrl-C or SIGTERM the context is gone and the node's logger would also fail
+        # to publish to /rosout (an extra warning line); a child logger only prints.
+        if self.context.ok():
+            return self.get_logger()
+        return rclpy.logging.get_logger(f'{self.get_logger().name}.weights')
 
     # -- episode protocol ------------------------------------------------------------
 
