@@ -19,7 +19,7 @@ def share_dir() -> Path:
     try:
         from ament_index_python.packages import get_package_share_directory
         return Path(get_package_share_directory(PACKAGE))
-    except (ImportError, LookupError, ValueError):
+    except (ImportError, LookupError, ValueError, OSError):
         return Path(__file__).resolve().parent.parent
 
 
@@ -50,7 +50,7 @@ def node_executable(name: str) -> Path:
     from ament_index_python.packages import get_package_prefix
     try:
         path = Path(get_package_prefix(PACKAGE)) / 'lib' / PACKAGE / name
-    except LookupError:
+    except (LookupError, OSError):
         raise FileNotFoundError(f'package {PACKAGE!r} is not installed: run colcon build and '
                                 'source install/setup.bash') from None
     if not path.exists():

@@ -1,0 +1,88 @@
+"""The hover env over the ROS graph returns what the in-process env returns, step for step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_checker import check_env
+
+from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+from quad_rl.reward import RewardConfig
+
+TASK = HoverTaskConfig(episode_s=1.5)
+REWARD = RewardConfig(mode='frozen')
+
+
+def rollout(env, seeds) -> list[np.ndarray]:
+    """Observations, rewards and episode ends of a fixed open-loop action sequence."""
+    rows = []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        rows.append(obs.astype(float))
+        for k in range(1000):
+            # A climb-and-sink with a little differential thrust: it tilts, but slowly
+            # enough that the episodes run to the time limit.
+            action = 0.3 * np.sin(0.2 * k) + 0.01 * np.sin(0.3 * k + np.arange(4))
+            obs, reward, terminated, truncated, _ = env.step(action)
+            rows.append(np.concatenate([obs, [reward, terminated, truncated]]))
+            if terminated or truncated:
+                break
+    return rows
+
+
+def assert_same(rows, twin) -> None:
+    assert len(rows) == len(twin)
+    for a, b in zip(rows, twin):
+        assert np.max(np.abs(a - b)) <= 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('mode', ['composed', 'processes'])
+def test_graph_env_matches_the_in_process_env_across_resets(ros_env, ros_namespace, mode,
+                                                            tmp_path):
+    seeds = [11, 12, 13]
+    twin = rollout(HoverEnv(TASK, reward=REWARD), seeds)
+    env = LockstepHoverEnv(TASK, reward=REWARD, mode=mode, namespace=ros_namespace,
+                           log_dir=tmp_path)
+    try:
+        rows = rollout(env, seeds)
+    finally:
+        env.close()
+    assert len(twin) > 3 * 30  # several steps per episode, so the comparison means something
+    assert_same(rows, twin)
+
+
+@pytest.mark.slow
+def test_two_namespaced_graphs_each_match_their_own_twin(ros_env, ros_namespace):
+    envs = [LockstepHoverEnv(TASK, reward=REWARD, mode='composed',
+                             namespace=f'{ros_namespace}/quad_{i}') for i in range(2)]
+    try:
+        # Interleaved steps: the graphs share one domain and must not cross.
+        seeds = {0: 21, 1: 22}
+        twins = {i: HoverEnv(TASK, reward=REWARD) for i in range(2)}
+        obs = {i: envs[i].reset(seed=seeds[i])[0] for i in range(2)}
+        ref = {i: twins[i].reset(seed=seeds[i])[0] for i in range(2)}
+        for k in range(40):
+            for i in range(2):
+                action = 0.2 * np.cos(0.1 * k + i + np.arange(4))
+                obs[i], r, *_ = envs[i].step(action)
+                ref[i], r_ref, *_ = twins[i].step(action)
+                assert np.max(np.abs(obs[i] - ref[i])) <= 1e-9 and abs(r - r_ref) <= 1e-9
+        assert not np.allclose(obs[0], obs[1])
+    finally:
+        for env in envs:
+            env.close()
+
+
+def test_graph_env_passes_the_sb3_env_checker(ros_env, ros_namespace):
+    env = LockstepHoverEnv(TASK, reward=REWARD, mode='composed', namespace=ros_namespace)
+    try:
+        check_env(env, warn=True)
+    finally:
+        env.close()
+
+
+def test_missing_peers_are_named_after_the_timeout(ros_env, ros_namespace):
+    with pytest.raises(TimeoutError, match='missing simulator odom publisher.*reward/reset'):
+        LockstepHoverEnv(TASK, mode='external', namespace=ros_namespace, peer_timeout_s=0.5)
