@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -43,6 +44,47 @@ def _fly(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from quad_rl.graph import apply_ros_environment, share_dir
+    from quad_rl.training import load_train_config, train
+
+    cfg = load_train_config(args.config or share_dir() / 'config' / 'train_hover.yaml',
+                            {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
+                             'total_timesteps': args.steps, 'n_envs': args.n_envs})
+    if cfg.graph != 'in-process':
+        apply_ros_environment()
+    print(f'training {cfg.algo.upper()} for {cfg.total_timesteps} steps on the hover task '
+          f'({cfg.graph}, {cfg.n_envs} env(s))')
+    try:
+        run_dir = train(cfg, Path(args.out), resume=Path(args.resume) if args.resume else None)
+    except KeyboardInterrupt:
+        print('interrupted: the latest checkpoint is in the run folder (--resume it)',
+              file=sys.stderr)
+        return 130
+    result = json.loads((run_dir / 'eval.json').read_text())
+    print(f'{result["train_steps"]} steps in {result["train_wall_s"]:.0f} s '
+          f'({result["train_steps_per_s"]:.0f} steps/s); evaluation on '
+          f'{len(result["episodes"])} held-out seeds: mean distance over the last 5 s '
+          f'{result["mean_distance_last_5s_m"]:.3f} m, crashes {result["crashes"]}')
+    print(f'wrote {run_dir}/final.zip, eval.json, eval.png')
+    return 0
+
+
+def _eval(args) -> int:
+    from quad_rl.training import evaluate, load_train_config, plot_evaluation
+
+    run_dir = Path(args.run)
+    cfg = load_train_config(run_dir / 'config.yaml')
+    seeds = range(args.first_seed, args.first_seed + args.episodes)
+    result = evaluate(run_dir / 'final.zip', cfg, seeds,
+                      vecnorm_path=run_dir / 'final_vecnormalize.pkl')
+    plot_evaluation(result, run_dir / 'eval_cli.png', f'{cfg.algo.upper()} hover evaluation')
+    print(f'{args.episodes} episodes: mean distance over the last 5 s '
+          f'{result["mean_distance_last_5s_m"]:.3f} m, mean rotor speed '
+          f'{result["mean_rotor_rpm"]:.0f} rpm, crashes {result["crashes"]}')
+    return 0
+
+
 def _bench(args) -> int:
     from quad_rl.bench import run_benchmarks
     run_benchmarks(steps=args.steps)
@@ -62,6 +104,22 @@ def build_parser() -> argparse.ArgumentParser:
                      '(default: the installed config)')
     fly.add_argument('--out', default='runs/fly', help='output folder (default: runs/fly)')
     fly.set_defaults(func=_fly)
+    tr = sub.add_parser('train', help='train PPO, SAC or A2C on the hover task')
+    tr.add_argument('--config', help='training YAML (default: the installed '
+                    'config/train_hover.yaml)')
+    tr.add_argument('--algo', choices=['ppo', 'sac', 'a2c'])
+    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes'])
+    tr.add_argument('--steps', type=int, help='total timesteps')
+    tr.add_argument('--n-envs', type=int)
+    tr.add_argument('--seed', type=int)
+    tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
+    tr.add_argument('--resume', help='a run folder to continue from its latest checkpoint')
+    tr.set_defaults(func=_train)
+    ev = sub.add_parser('eval', help='evaluate a trained policy on held-out seeds')
+    ev.add_argument('run', help='run folder written by quad-rl train')
+    ev.add_argument('--episodes', type=int, default=20)
+    ev.add_argument('--first-seed', type=int, default=10000)
+    ev.set_defaults(func=_eval)
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
     bench.add_argument('--steps', type=int, default=3000)
     bench.set_defaults(func=_bench)
