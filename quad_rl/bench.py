@@ -67,3 +67,57 @@ def run_benchmarks(steps: int = 3000) -> dict[str, float]:
     for name, rate in rates.items():
         print(f'{name:46s} {rate:9.0f} {rate / reference:7.2f}')
     return rates
+
+
+def bench_lockstep_env(steps: int, mode: str) -> float:
+    """Env steps/s of the hover env over the graph (hover action, no resets)."""
+    from quad_rl.graph import apply_ros_environment
+    from quad_rl.hover_env import HoverTaskConfig
+    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    apply_ros_environment()
+    env = LockstepHoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0), mode=mode,
+                           namespace='/bench')
+    try:
+        env.reset(seed=0)
+        action = np.zeros(4, np.float32)
+
+        def run(n):
+            for _ in range(n):
+                env.step(action)
+        return _rate(run, steps)
+    finally:
+        env.close()
+
+
+def bench_ppo(steps: int, graph: str) -> float:
+    """PPO training steps/s (rollouts and updates) on the hover env."""
+    import tempfile
+    from pathlib import Path
+
+    from quad_rl.graph import apply_ros_environment
+    from quad_rl.training import TrainConfig, train
+    if graph != 'in-process':
+        apply_ros_environment()
+    cfg = TrainConfig(graph=graph, total_timesteps=steps, eval_seeds=[10000],
+                      checkpoint_every_steps=steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = train(cfg, Path(tmp), progress=False)
+        import json
+        return json.loads((run / 'eval.json').read_text())['train_steps_per_s']
+
+
+def run_training_benchmarks(steps: int = 4096) -> dict[str, float]:
+    """Env steps/s and PPO training steps/s per way of running the graph, one run, with the
+    ratios to in-process."""
+    rows = {}
+    for graph in ('in-process', 'composed', 'processes'):
+        env_rate = bench_env(steps) if graph == 'in-process' else bench_lockstep_env(steps,
+                                                                                     graph)
+        rows[graph] = (env_rate, bench_ppo(steps, graph))
+    ref_env, ref_ppo = rows['in-process']
+    print(f'{"graph":12s} {"env steps/s":>12s} {"ratio":>6s} {"PPO steps/s":>12s} '
+          f'{"ratio":>6s}')
+    for graph, (env_rate, ppo_rate) in rows.items():
+        print(f'{graph:12s} {env_rate:12.0f} {env_rate / ref_env:6.2f} {ppo_rate:12.0f} '
+              f'{ppo_rate / ref_ppo:6.2f}')
+    return rows

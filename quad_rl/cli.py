@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -129,8 +130,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # SIGTERM stops a run the way Ctrl-C does: checkpoint written, started nodes stopped.
+    signal.signal(signal.SIGTERM, _interrupt)
     if argv[:1] == ['disturbances']:
         from quad_rl.disturbance_cli import main as disturbances_main
         return disturbances_main(argv[1:])

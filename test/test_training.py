@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
+from quad_rl.graph import node_executable, share_dir
 from quad_rl.training import TrainConfig, load_train_config, train
-from quad_rl.graph import share_dir
 
 SHORT = {'task': {'episode_s': 2.0}, 'eval_seeds': [10000, 10001],
          'checkpoint_every_steps': 256}
@@ -66,3 +72,64 @@ def test_the_shipped_config_loads_and_bad_values_are_one_line_errors(tmp_path):
         with pytest.raises(ValueError) as err:
             load_train_config(bad)
         assert name in str(err.value) and '\n' not in str(err.value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_path, sig):
+    from stable_baselines3 import PPO
+    cmd = [str(node_executable('quad-rl')), 'train', '--graph', 'processes', '--steps',
+           '100000', '--out', str(tmp_path)]
+    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob('*/logs/*.log')) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(4.0)  # training under way
+        children = _descendants(proc.pid)
+        assert len(children) >= 2  # simulator and reward processes
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
+    assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
+    assert not [pid for pid in children if _alive(pid)]
+
+
+def _descendants(pid: int) -> list[int]:
+    out = subprocess.run(['ps', '-o', 'pid=', '--ppid', str(pid)], capture_output=True,
+                         text=True).stdout.split()
+    return [int(p) for p in out] + [d for p in out for d in _descendants(int(p))]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    state = Path(f'/proc/{pid}/stat').read_text().split()[2] if Path(
+        f'/proc/{pid}/stat').exists() else 'X'
+    return state not in ('Z', 'X')
+
+
+@pytest.mark.slow
+def test_controller_node_flies_a_trained_policy_like_the_in_process_twin(ros_env, tmp_path,
+                                                                         ros_namespace):
+    from quad_rl.config import episode_seed
+    from quad_rl.flight import fly
+    from quad_rl.graph import fly_over_topics
+    from quad_rl.physics import QuadrotorSim, SimConfig
+    from quad_rl.training import PolicyPilot
+    cfg = config(graph='in-process', total_timesteps=512,
+                 hyperparameters={'n_steps': 256, 'batch_size': 64})
+    run = train(cfg, tmp_path, progress=False)
+    sim_params = {'initial_position_m': [0.0, 0.0, 1.0], 'initial_position_noise_m': 0.2}
+    traj, _ = fly_over_topics(sim_params, {'policy_run': str(run), 'episode_steps': 30},
+                              namespace=ros_namespace, log_dir=tmp_path / 'logs')
+    twin = fly(QuadrotorSim(SimConfig(**sim_params)), PolicyPilot(run), 30,
+               seed=episode_seed(0, 0))
+    assert np.max(np.abs(traj[:, 1:] - twin)) <= 1e-9

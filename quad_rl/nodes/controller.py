@@ -38,6 +38,8 @@ class EpisodeConfig:
                                     '(disturbance/reset) at each episode start.')
     reset_reward: bool = field(False, 'Also reset the reward node (reward/reset) at each '
                                'episode start.')
+    policy_run: str = field('', 'A run folder of quad-rl train: fly its trained policy '
+                            'instead of the PID controller (empty = PID).')
 
     def validate(self) -> None:
         require(self.episodes >= 0, 'episodes', self.episodes, 'an integer >= 0')
@@ -56,7 +58,13 @@ class ControllerNode(Node):
         self.pid_cfg = declare_config(self, PidConfig)
         self.episode_cfg = declare_config(self, EpisodeConfig)
         self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
-        self.pid = CascadedPid(self.pid_cfg, self.vehicle)
+        if self.episode_cfg.policy_run:
+            from quad_rl.training import PolicyPilot
+            self.pilot = PolicyPilot(self.episode_cfg.policy_run)
+            self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
+                                   f'{self.episode_cfg.policy_run}')
+        else:
+            self.pilot = CascadedPid(self.pid_cfg, self.vehicle)
         self.done = Future()
         self.exit_status = 0
         self._episode = 0
@@ -93,7 +101,7 @@ class ControllerNode(Node):
             self._finish(1)
 
     def _start_episode(self) -> None:
-        self.pid.reset()
+        self.pilot.reset()
         self._steps = 0
         self._reset_next(list(self._peer_resets) + [self._reset_client])
 
@@ -124,7 +132,7 @@ class ControllerNode(Node):
         if self._steps == self.episode_cfg.episode_steps:
             self._end_episode(msg)
             return
-        rad_s = self.pid.compute(odometry_to_state(msg))
+        rad_s = self.pilot.compute(odometry_to_state(msg))
         self._cmd_pub.publish(rotor_message(rad_s, msg.header.stamp, self._cmd))
         self._steps += 1
 
