@@ -109,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--config', help='training YAML (default: the installed '
                     'config/train_hover.yaml)')
     tr.add_argument('--algo', choices=['ppo', 'sac', 'a2c'])
-    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes'])
+    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes', 'external'])
     tr.add_argument('--steps', type=int, help='total timesteps')
     tr.add_argument('--n-envs', type=int)
     tr.add_argument('--seed', type=int)

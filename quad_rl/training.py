@@ -20,7 +20,7 @@ from quad_rl.plots import write_atomically
 from quad_rl.reward import RewardConfig
 
 ALGOS = ('ppo', 'sac', 'a2c')
-GRAPHS = ('in-process', 'composed', 'processes')
+GRAPHS = ('in-process', 'composed', 'processes', 'external')
 
 
 @dataclasses.dataclass
@@ -30,8 +30,9 @@ class TrainConfig:
     algo: str = field('ppo', 'ppo, sac or a2c.')
     seed: int = field(0, 'Seeds Python, NumPy, torch and the envs.')
     total_timesteps: int = field(100000, 'Environment steps to train for.')
-    graph: str = field('composed', 'in-process (no ROS), composed (one process, real topics) '
-                       'or processes (the installed node executables).')
+    graph: str = field('composed', 'in-process (no ROS), composed (one process, real topics), '
+                       'processes (the installed node executables) or external (nodes '
+                       'already running, e.g. from launch/train.launch.py).')
     n_envs: int = field(1, 'Parallel envs; over the graph each is a namespaced '
                         'simulator/reward pair (/quad_0, /quad_1, ...).')
     normalize: bool = field(True, 'VecNormalize observations and rewards.')

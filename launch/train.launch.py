@@ -1,0 +1,30 @@
+"""Launch the training graph on a full ROS 2 install: simulator and reward node in /quad_0,
+and the learner connecting to them (graph: external).
+
+    ros2 launch quad_rl train.launch.py steps:=100000
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, SetEnvironmentVariable
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    config = os.path.join(get_package_share_directory('quad_rl'), 'config')
+    ns = '/quad_0'  # the learner's first env
+    return LaunchDescription([
+        DeclareLaunchArgument('steps', default_value='100000'),
+        SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                               os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')),
+        Node(package='quad_rl', executable='simulator', namespace=ns, output='screen',
+             parameters=[os.path.join(config, 'simulator.yaml'),
+                         {'initial_position_m': [0.0, 0.0, 1.0]}]),
+        Node(package='quad_rl', executable='reward', namespace=ns, output='screen',
+             parameters=[{'mode': 'env'}]),
+        ExecuteProcess(cmd=['quad-rl', 'train', '--graph', 'external', '--steps',
+                            LaunchConfiguration('steps')], output='screen'),
+    ])
