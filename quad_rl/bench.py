@@ -34,16 +34,24 @@ def bench_core_pid(steps: int) -> float:
     return _rate(lambda n: fly(sim, pid, n, seed=0), steps)
 
 
+def _hover_steps_rate(env, steps: int) -> float:
+    """Steps/s of an env held at the hover action (no resets), closing it afterwards."""
+    try:
+        env.reset(seed=0)
+        action = np.zeros(4, np.float32)
+
+        def run(n):
+            for _ in range(n):
+                env.step(action)
+        return _rate(run, steps)
+    finally:
+        env.close()
+
+
 def bench_env(steps: int) -> float:
     from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-    env = HoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0))
-    env.reset(seed=0)
-    action = np.zeros(4, np.float32)
-
-    def run(n):
-        for _ in range(n):
-            env.step(action)
-    return _rate(run, steps)
+    return _hover_steps_rate(HoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0)),
+                             steps)
 
 
 def bench_graph(steps: int, composed: bool) -> float:
@@ -75,18 +83,8 @@ def bench_lockstep_env(steps: int, mode: str) -> float:
     from quad_rl.hover_env import HoverTaskConfig
     from quad_rl.nodes.lockstep_env import LockstepHoverEnv
     apply_ros_environment()
-    env = LockstepHoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0), mode=mode,
-                           namespace='/bench')
-    try:
-        env.reset(seed=0)
-        action = np.zeros(4, np.float32)
-
-        def run(n):
-            for _ in range(n):
-                env.step(action)
-        return _rate(run, steps)
-    finally:
-        env.close()
+    return _hover_steps_rate(LockstepHoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0),
+                                              mode=mode, namespace='/bench'), steps)
 
 
 def bench_ppo(steps: int, graph: str) -> float:

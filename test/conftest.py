@@ -35,3 +35,15 @@ def rclpy_context(ros_env):
     rclpy.init(context=context)
     yield context
     rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope='module')
+def one_torch_thread():
+    """One torch thread for a module, as the reward node's main() sets: the tensors are tiny,
+    and on a busy 2-core machine an OpenMP team per softmax made them ~10x slower. Results do
+    not depend on it; the old value is restored for the other modules."""
+    import torch
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -18,14 +18,7 @@ from quad_rl.reward import (MODES, NUM_EVALUATORS, Q_MAX, AttentionReward, Multi
 TARGET = np.array([0.0, 0.0, 1.0])
 
 
-@pytest.fixture(autouse=True, scope='module')
-def one_torch_thread():
-    # Tensors here are tiny: on a busy 2-core machine an OpenMP team per softmax made this file
-    # ~10x slower. Results do not depend on it; restored for the other test files.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
 
 YAML = Path(__file__).resolve().parents[1] / 'config' / 'reward.yaml'

@@ -36,13 +36,7 @@ from quad_rl.reward import MODES, MultiPidReward, RewardConfig, RewardOutput
 LEARNED_FAST = {'learned_horizon_steps': 5, 'learned_batch_size': 8, 'learned_update_every': 8}
 
 
-@pytest.fixture(autouse=True, scope='module')
-def one_torch_thread():
-    # As the node's main() does; tiny tensors only get slower with a thread team.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
 
 def values_of(out: RewardOutput) -> list[float]:
