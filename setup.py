@@ -30,6 +30,8 @@ setup(
             'controller = quad_rl.nodes.controller:main',
             'disturbance = quad_rl.nodes.disturbance:main',
             'reward = quad_rl.nodes.reward:main',
+            'recorder = quad_rl.nodes.recorder:main',
+            'replay = quad_rl.nodes.replay:main',
             'quad-rl = quad_rl.cli:main',
         ],
     },

@@ -1,15 +1,28 @@
-# quad-rl train --config config/train_hover.yaml : the shipped hover recipe.
+# quad-rl train --config config/train_hover.yaml : the shipped hover recipe (PPO over the
+# composed ROS graph). Found by a sweep on the in-process env (same results over the graph:
+# training is bit-identical across graph modes for a seed):
+# - action_scale 0.15: enough collective authority for a fast z loop (0.05 left z overdamped);
+# - action_history_steps 0: with no motor lag the state is Markov; 60 fewer inputs;
+# - k_exponent 0.5: D = 2 - sqrt(e) keeps pulling inside 10 cm (k = 4 is flat there);
+# - gamma 0.995 / gae_lambda 0.98: advantages that see the cost of slow convergence;
+# - log_std_init -1.3: exploration that does not crash every episode in the first 0.5 s.
 algo: ppo
 seed: 0
-total_timesteps: 100000
+total_timesteps: 250000
 graph: composed
-n_envs: 1
+n_envs: 4
 normalize: true
-checkpoint_every_steps: 25000
+checkpoint_every_steps: 50000
+task:
+  action_scale: 0.15
+  action_history_steps: 0
 reward:
   mode: env
+  k_exponent: 0.5
 hyperparameters:
-  learning_rate: 0.0003
-  n_steps: 2048
-  batch_size: 64
-  gamma: 0.99
+  n_steps: 512
+  batch_size: 256
+  gamma: 0.995
+  gae_lambda: 0.98
+  policy_kwargs:
+    log_std_init: -1.3

@@ -92,6 +92,15 @@ def _bench(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from quad_rl.report import write_report
+
+    out = Path(args.out) if args.out else Path('runs') / 'report' / Path(args.bag).name
+    result = write_report(args.bag, out, episode_figures=args.episode_figures)
+    print(f'{len(result["rows"])} episode(s); wrote {len(result["files"])} files to {out}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='quad-rl', description=__doc__)
     sub = parser.add_subparsers(dest='command', required=True)
@@ -124,6 +133,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
     bench.add_argument('--steps', type=int, default=3000)
     bench.set_defaults(func=_bench)
+    rep = sub.add_parser('report', help='figures and a CSV/Markdown summary of a bag')
+    rep.add_argument('bag', help='bag folder written by the recorder')
+    rep.add_argument('--out', help='output folder (default: runs/report/<bag name>)')
+    rep.add_argument('--episode-figures', type=int, default=10,
+                     help='one figure for each of the first N episodes (default 10)')
+    rep.set_defaults(func=_report)
+    sub.add_parser('replay', add_help=False, help='publish a bag back onto its topics '
+                   '(see quad-rl replay --help)')
     # Listed here for --help; main() hands the words after it to quad_rl.disturbance_cli.
     sub.add_parser('disturbances', add_help=False, help='sample the disturbance models to a '
                    'CSV and a figure (see quad-rl disturbances --help)')
@@ -141,10 +158,14 @@ def main(argv=None) -> int:
     if argv[:1] == ['disturbances']:
         from quad_rl.disturbance_cli import main as disturbances_main
         return disturbances_main(argv[1:])
+    if argv[:1] == ['replay']:
+        from quad_rl.nodes.replay import main as replay_main
+        return replay_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, FileNotFoundError, RuntimeError, TimeoutError) as exc:
+        # BagError is a RuntimeError: a bad bag is one line too.
         print(f'quad-rl {args.command}: error: {exc}', file=sys.stderr)
         return 2
 

@@ -28,13 +28,13 @@ def config(**overrides) -> TrainConfig:
 
 @pytest.mark.slow
 @pytest.mark.parametrize('algo, hyper', [
-    ('ppo', {'n_steps': 256, 'batch_size': 64}),
+    ('ppo', {'n_steps': 512, 'batch_size': 64}),
     ('a2c', {'n_steps': 16}),
     ('sac', {'learning_starts': 200, 'batch_size': 64}),
 ])
 def test_each_algorithm_trains_over_the_graph_checkpoints_and_resumes(
         ros_env, tmp_path, algo, hyper):
-    cfg = config(algo=algo, graph='composed', total_timesteps=1024 if algo != 'sac' else 512,
+    cfg = config(algo=algo, graph='composed', total_timesteps=2048 if algo != 'sac' else 1024,
                  hyperparameters=hyper)
     run = train(cfg, tmp_path, progress=False)
     assert (run / 'checkpoints' / 'latest.zip').exists() and (run / 'final.zip').exists()

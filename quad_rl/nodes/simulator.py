@@ -4,6 +4,7 @@ command stamped for the current step; publishes odom, rotor_speed and /clock."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 
 import numpy as np
@@ -14,6 +15,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field
 from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_message,
@@ -42,7 +44,10 @@ class SimulatorNode(Node):
       ``seed`` and ``episode`` (ints: the start is drawn with seed ``episode_seed(seed,
       episode)``), ``position_m``, ``rpy_rad``, ``velocity_mps``, ``angular_velocity_rad_s``
       (3 doubles each). A reset takes one control period of sim time, so sim time never runs
-      backwards and every state has its own stamp. The initial state is published on ``odom``.
+      backwards and every state has its own stamp. The initial state is published on ``odom``,
+      after ``episode`` (std_msgs/String, LOOP_QOS): JSON ``{"episode": resets before this
+      one, "seed": the drawn seed or null, "start_stamp_ns": the initial state's stamp,
+      "position_m": its position}``, so a recorder knows where episodes start.
     * A ``rotor_cmd`` stamped with the current state's time advances one control period and
       publishes the next state; a command with any other stamp is stale or early and ignored.
     """
@@ -64,6 +69,8 @@ class SimulatorNode(Node):
         self._odom_pub = self.create_publisher(Odometry, 'odom', LOOP_QOS)
         self._rotor_pub = self.create_publisher(JointState, 'rotor_speed', LOOP_QOS)
         self._clock_pub = self.create_publisher(Clock, '/clock', LOOP_QOS)
+        self._episode_pub = self.create_publisher(String, 'episode', LOOP_QOS)
+        self._resets = 0
         self.create_subscription(JointState, 'rotor_cmd', self._on_command, LOOP_QOS)
         if self.node_cfg.wait_for_disturbance:
             self.create_subscription(WrenchStamped, 'disturbance/wrench',
@@ -117,7 +124,12 @@ class SimulatorNode(Node):
         self._tick += self.cfg.substeps
         self._episode_started = True
         self._command = None
-        self._prune(stamp_ns(self._stamp()))
+        now = stamp_ns(self._stamp())
+        self._prune(now)
+        self._episode_pub.publish(String(data=json.dumps({
+            'episode': self._resets, 'seed': kwargs.get('seed'), 'start_stamp_ns': now,
+            'position_m': state.position_m.tolist()})))
+        self._resets += 1
         self._publish(state)
         return response
 

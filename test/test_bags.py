@@ -1,0 +1,282 @@
+"""Bags: the writer and reader (ROS-free), the recorder over a real graph, replay round trips,
+kill -9 and signal shutdown, and one-line errors for bags that are not bags."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from quad_rl.bags import (LOOP_TOPICS, Bag, BagError, BagWriter, recording, reindex,
+                          typestore)
+from quad_rl.graph import node_executable, node_processes, params_args
+
+EPISODES, STEPS = 2, 30
+
+
+def joint_state_cdr(stamp_ns: int) -> bytes:
+    store = typestore()
+    JointState = store.types['sensor_msgs/msg/JointState']
+    Header = store.types['std_msgs/msg/Header']
+    Time = store.types['builtin_interfaces/msg/Time']
+    import numpy as np
+    msg = JointState(header=Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),
+                                   frame_id=''),
+                     name=['rotor_0'], position=np.array([float(stamp_ns)]),
+                     velocity=np.zeros(0), effort=np.zeros(0))
+    return bytes(store.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
+
+
+def mcap_messages(folder: Path) -> dict[str, list[bytes]]:
+    """Every message of every file, decoded by mcap_ros2 (the oracle), raw bytes per topic."""
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap.reader import make_reader
+    out = defaultdict(list)
+    for path in sorted(folder.glob('*.mcap')):
+        with open(path, 'rb') as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for schema, channel, message, decoded in reader.iter_decoded_messages():
+                assert schema.encoding == 'ros2msg' and channel.message_encoding == 'cdr'
+                assert decoded is not None
+                out[channel.topic].append(message.data)
+    return out
+
+
+def bag_messages(folder: Path) -> dict[str, list[bytes]]:
+    out = defaultdict(list)
+    with Bag(folder) as bag:
+        for topic, msgtype, _, data in bag.messages():
+            bag.decode(data, msgtype)
+            out[topic].append(bytes(data))
+    return out
+
+
+# -- ROS-free ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_writer_bag_reads_back_in_rosbags_and_mcap(tmp_path, compression):
+    path = tmp_path / 'bag'
+    with BagWriter(path, compression, split_size_bytes=4000, chunk_bytes=1000) as writer:
+        writer.add_topic('/odom_like', 'sensor_msgs/msg/JointState')
+        for i in range(200):
+            writer.write('/odom_like', i * 1000, joint_state_cdr(i * 1000))
+    files = sorted(path.glob('*.mcap'))
+    assert len(files) > 1 and files[0].name == 'bag_0.mcap'  # split by size
+    with Bag(path) as bag:
+        assert bag.reader.message_count == 200
+        (conn,) = bag.connections
+        assert conn.msgdef.data.startswith('std_msgs/Header header')
+        assert 'MSG: builtin_interfaces/Time' in conn.msgdef.data  # full definition
+        assert conn.digest == typestore().hash_rihs01('sensor_msgs/msg/JointState')
+    assert mcap_messages(path) == bag_messages(path)
+
+
+def test_a_bag_cut_mid_chunk_reindexes_up_to_the_last_complete_chunk(tmp_path):
+    path = tmp_path / 'bag'
+    writer = BagWriter(path, 'zstd', chunk_bytes=2000)
+    writer.add_topic('/x', 'sensor_msgs/msg/JointState')
+    for i in range(100):
+        writer.write('/x', i, joint_state_cdr(i))
+    writer.flush()
+    complete = sum(writer.counts.values())
+    for i in range(100, 110):  # in the open chunk: lost
+        writer.write('/x', i, joint_state_cdr(i))
+    (mcap_file,) = path.glob('*.mcap')
+    data = mcap_file.read_bytes()
+    crashed = tmp_path / 'crashed'
+    crashed.mkdir()
+    (crashed / mcap_file.name).write_bytes(data + b'\x06\xff\x00')  # a cut record too
+    assert reindex(crashed) == complete
+    assert bag_messages(crashed)['/x'] == [joint_state_cdr(i) for i in range(complete)]
+    assert len(mcap_messages(crashed)['/x']) == complete
+
+
+@pytest.mark.parametrize('kind', ['empty', 'foreign', 'truncated', 'missing', 'no-metadata'])
+@pytest.mark.parametrize('command', ['report', 'replay'])
+def test_a_bad_bag_is_a_one_line_error_with_status_2(tmp_path, ros_env, kind, command):
+    folder = tmp_path / 'bag'
+    if kind == 'truncated':
+        with BagWriter(folder, 'none') as writer:
+            writer.add_topic('/odom', 'sensor_msgs/msg/JointState')
+            for i in range(50):
+                writer.write('/odom', i, joint_state_cdr(i))
+        (f,) = folder.glob('*.mcap')
+        f.write_bytes(f.read_bytes()[:f.stat().st_size // 2])
+    elif kind != 'missing':
+        folder.mkdir()
+        if kind == 'empty':
+            (folder / 'metadata.yaml').write_text('')
+        elif kind == 'foreign':
+            (folder / 'metadata.yaml').write_text('hello: [world\n')
+            (folder / 'bag_0.mcap').write_bytes(b'not an mcap file at all')
+    proc = subprocess.run([str(node_executable('quad-rl')), command, str(folder)],
+                          env=ros_env, capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and 'Traceback' not in proc.stderr, proc.stderr
+    assert str(folder) in lines[0]
+
+
+# -- over the ROS graph -----------------------------------------------------------------
+
+def _graph_commands(ns: str, episodes: int, steps: int) -> tuple[list, list]:
+    peers = [[str(node_executable('simulator'))] + params_args(
+                 overrides={'wait_for_disturbance': True}, namespace=ns),
+             [str(node_executable('disturbance'))] + params_args(namespace=ns),
+             [str(node_executable('reward'))] + params_args(
+                 overrides={'mode': 'frozen'}, namespace=ns)]
+    ctrl = [str(node_executable('controller'))] + params_args(
+        overrides={'episodes': episodes, 'episode_steps': steps, 'reset_reward': True,
+                   'reset_disturbance': True, 'seed': 3}, namespace=ns)
+    return peers, ctrl
+
+
+def fly_recorded(env, ns, out_dir: Path, log_dir: Path, episodes=EPISODES,
+                 steps=STEPS) -> Path:
+    """Record the PID controller flying against simulator, disturbance and reward."""
+    peers, ctrl = _graph_commands(ns, episodes, steps)
+    with recording([ns], out_dir, name='graph', env=env, log_dir=log_dir) as bag:
+        with node_processes(peers, env, log_dir):
+            # Discovery between the recorder and the peers settles before the first step
+            # (a recorder that joins late misses what was published before, like ros2 bag).
+            time.sleep(2.0)
+            proc = subprocess.run(ctrl, env=env, capture_output=True, text=True, timeout=90)
+            assert proc.returncode == 0, proc.stderr
+    return bag
+
+
+def expected_counts(ns: str, episodes: int, steps: int) -> dict[str, int]:
+    states = episodes * (steps + 1)
+    return {f'{ns}/{t}': n for t, n in (
+        ('odom', states), ('rotor_speed', states), ('reward', states),
+        ('disturbance/wrench', states), ('disturbance/wind', states),
+        ('rotor_cmd', episodes * steps), ('episode', episodes),
+        ('reward/description', episodes + 1))}
+
+
+@pytest.mark.slow
+def test_graph_bag_decodes_everywhere_counts_match_and_replay_round_trips(
+        ros_env, ros_namespace, tmp_path):
+    bag = fly_recorded(ros_env, ros_namespace, tmp_path / 'bags', tmp_path / 'logs')
+    counts = {t: len(v) for t, v in mcap_messages(bag).items()}
+    assert counts == expected_counts(ros_namespace, EPISODES, STEPS)
+    first = bag_messages(bag)
+    assert {t: len(v) for t, v in first.items()} == counts
+    with Bag(bag) as b:
+        episodes = b.episodes()
+        for c in b.connections:
+            assert c.msgtype == LOOP_TOPICS[c.topic[len(ros_namespace) + 1:]]
+            assert c.ext.offered_qos_profiles  # the publishers' QoS
+            if 'Header' in c.msgdef.data:
+                assert 'MSG: builtin_interfaces/Time' in c.msgdef.data
+    assert [(e['episode'], e['states'], e['outcome']) for e in episodes] == [
+        (0, STEPS + 1, 'ended'), (1, STEPS + 1, 'ended')]
+
+    # Replay into a second recorder: same payload bytes in the same order on every topic.
+    with recording([ros_namespace], tmp_path / 'bags', name='again', env=ros_env,
+                   log_dir=tmp_path / 'logs2') as again:
+        proc = subprocess.run([str(node_executable('replay')), str(bag), '--max-speed'],
+                              env=ros_env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        time.sleep(0.5)
+    assert bag_messages(again) == first
+
+    # One episode alone.
+    with recording([ros_namespace], tmp_path / 'bags', name='one', env=ros_env) as one:
+        proc = subprocess.run([str(node_executable('quad-rl')), 'replay', str(bag),
+                               '--episode', '1', '--rate', '20'],
+                              env=ros_env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        time.sleep(0.5)
+    odom = bag_messages(one)[f'{ros_namespace}/odom']
+    assert odom == first[f'{ros_namespace}/odom'][STEPS + 1:]
+
+    out = tmp_path / 'report'
+    proc = subprocess.run([str(node_executable('quad-rl')), 'report', str(bag), '--out',
+                           str(out)], env=ros_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    ns = ros_namespace.strip('/')
+    assert {'summary.csv', 'summary.md', 'overview.png', f'episode_{ns}_0.png',
+            f'episode_{ns}_1.png'} <= {p.name for p in out.iterdir()}
+    assert (out / 'summary.md').read_text().count('| ') > 3
+
+
+@pytest.mark.slow
+def test_kill_9_leaves_every_message_up_to_the_last_chunk(ros_env, ros_namespace, tmp_path):
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    peers, ctrl = _graph_commands(ros_namespace, 1, 600)
+    cmd = [str(node_executable('recorder'))] + params_args(overrides={
+        'namespaces': f'["{ros_namespace}"]', 'out_dir': str(tmp_path), 'name': 'killed',
+        'flush_period_s': 0.2})
+    bag = tmp_path / 'killed'
+    with node_processes([cmd], ros_env, tmp_path / 'logs') as (rec,):
+        while not (bag / 'killed_0.mcap').exists():
+            time.sleep(0.05)
+        with node_processes(peers + [ctrl], ros_env, tmp_path / 'logs'):
+            deadline = time.monotonic() + 60
+            while (bag / 'killed_0.mcap').stat().st_size < 60_000:
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            os.kill(rec.pid, signal.SIGKILL)
+            rec.wait()
+    assert not (bag / 'metadata.yaml').exists()
+    # The oracle: mcap's stream reader, which yields the messages of each complete chunk
+    # and stops at the cut one.
+    chunked = 0
+    with open(bag / 'killed_0.mcap', 'rb') as f:
+        with pytest.raises(EndOfFile):
+            for record in StreamReader(f).records:
+                chunked += isinstance(record, Message)
+    assert chunked > 100
+    recovered = bag_messages(bag)  # the reader reindexes the folder
+    assert sum(len(v) for v in recovered.values()) == chunked
+    assert (bag / 'metadata.yaml').exists()
+    assert sum(len(v) for v in mcap_messages(bag).values()) == chunked
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_finalizes_the_bag_with_a_complete_index(rclpy_context, ros_env,
+                                                          ros_namespace, tmp_path, sig):
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from quad_rl.nodes.conversions import rotor_message, ticks_to_stamp
+    from quad_rl.nodes.qos import LOOP_QOS
+    from quad_rl.nodes.runtime import wait_until
+    cmd = [str(node_executable('recorder'))] + params_args(overrides={
+        'namespaces': f'["{ros_namespace}"]', 'out_dir': str(tmp_path), 'name': 'sig'},
+        namespace=None)
+    node = Node('pub', context=rclpy_context, namespace=ros_namespace)
+    pub = node.create_publisher(JointState, 'rotor_speed', LOOP_QOS)
+    rec = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: pub.get_subscription_count() > 0, 15.0)
+        for i in range(50):
+            pub.publish(rotor_message([float(i)] * 4, ticks_to_stamp(i, 30)))
+        time.sleep(1.0)
+    finally:
+        rec.send_signal(sig)
+        _, err = rec.communicate(timeout=15)
+        node.destroy_node()
+    assert rec.returncode == 0, err
+    assert 'wrote 50 messages' in err
+    from mcap.reader import make_reader
+    with open(tmp_path / 'sig' / 'sig_0.mcap', 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == 50
+    assert summary.chunk_indexes
+    with Bag(tmp_path / 'sig', repair=False) as bag:
+        assert bag.reader.message_count == 50
+
+
+def test_bag_error_for_a_missing_folder(tmp_path):
+    with pytest.raises(BagError, match='does not exist'):
+        Bag(tmp_path / 'nope')
