@@ -9,7 +9,9 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from quad_rl.config import field, require, require_non_negative, require_positive, require_vector
+from quad_rl.config import (episode_seed, field, require, require_non_negative, require_positive,
+                            require_vector)
+from quad_rl.disturbances import DisturbanceInput, build_disturbance, parse_ros_parameters
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, QuadState, SimConfig
 from quad_rl.reward import MultiPidReward, RewardConfig
 
@@ -96,14 +98,19 @@ class HoverTask:
 
 class HoverEnv(gym.Env):
     """Gymnasium hover env on the in-process simulator. ``reset(seed)`` draws the start from
-    the seed; the time limit gives ``truncated``, leaving the flight envelope ``terminated``."""
+    the seed; the time limit gives ``truncated``, leaving the flight envelope ``terminated``.
+    ``disturbance`` takes the disturbance node's parameters (config/disturbance.yaml form):
+    each step's force and wind come from the state before the step, as over the graph."""
 
     metadata = {'render_modes': []}
 
     def __init__(self, task: HoverTaskConfig | None = None, sim: SimConfig | None = None,
-                 reward: RewardConfig | None = None):
+                 reward: RewardConfig | None = None, disturbance: dict | None = None):
         super().__init__()
         self.sim = QuadrotorSim(sim or SimConfig())
+        self.disturbance = (build_disturbance(parse_ros_parameters(disturbance)[1],
+                                              self.sim.cfg.ctrl_dt_s) if disturbance else None)
+        self._episode = -1
         self.task = HoverTask(task or HoverTaskConfig(), self.sim.cfg)
         reward = reward or RewardConfig(mode='env')
         self.reward = MultiPidReward(dataclasses.replace(
@@ -116,7 +123,11 @@ class HoverEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         start = self.task.start_position(self.np_random)
-        state = self.sim.reset(seed=int(self.np_random.integers(2**31)), position_m=start)
+        sim_seed = int(self.np_random.integers(2**31))
+        state = self.sim.reset(seed=sim_seed, position_m=start)
+        self._episode += 1
+        if self.disturbance is not None:
+            self.disturbance.reset(episode_seed(sim_seed, self._episode))
         self.task.reset()
         self.reward.reset()
         self.reward.step(state.position_m)
@@ -124,6 +135,12 @@ class HoverEnv(gym.Env):
         return self.task.observe(state), self.task.info(state)
 
     def step(self, action):
+        if self.disturbance is not None:
+            now = self.sim.state
+            force, wind = self.disturbance.step(self._steps * self.sim.cfg.ctrl_dt_s,
+                                                DisturbanceInput(now.position_m,
+                                                                 now.velocity_mps))
+            self.sim.set_disturbance(force_n=force, torque_nm=np.zeros(3), wind_mps=wind)
         state = self.sim.step(self.task.rotor_speeds_rad_s(action))
         self._steps += 1
         out = self.reward.step(state.position_m)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,8 @@ class TrainConfig:
     task: dict = field({}, 'HoverTaskConfig overrides.')
     sim: dict = field({}, 'SimConfig overrides.')
     reward: dict = field({'mode': 'env'}, 'RewardConfig overrides.')
+    disturbance: dict = field({}, "The disturbance node's parameters (config/disturbance.yaml "
+                              'form); empty = no disturbance.')
 
     def validate(self) -> None:
         require(self.algo in ALGOS, 'algo', self.algo, f'one of {", ".join(ALGOS)}')
@@ -73,11 +76,12 @@ def make_env_factory(cfg: TrainConfig, index: int, graph: str | None = None, log
     graph = graph or cfg.graph
 
     def make():
+        disturbance = cfg.disturbance or None
         if graph == 'in-process':
-            return HoverEnv(task, sim, reward)
+            return HoverEnv(task, sim, reward, disturbance=disturbance)
         from quad_rl.nodes.lockstep_env import LockstepHoverEnv
         return LockstepHoverEnv(task, sim, reward, mode=graph, namespace=f'/quad_{index}',
-                                log_dir=log_dir)
+                                log_dir=log_dir, disturbance=disturbance)
     return make
 
 
@@ -203,8 +207,10 @@ def train(cfg: TrainConfig, out_root: Path, resume: Path | None = None,
 
         def _on_training_start(self) -> None:
             from tqdm import tqdm
+            # Redrawn twice a second on a terminal, every 10 s into a log file.
             self.bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps,
-                            unit='step', disable=not progress, dynamic_ncols=True)
+                            unit='step', disable=not progress, dynamic_ncols=True,
+                            mininterval=0.5 if sys.stderr.isatty() else 10.0)
             self.distances: list[float] = []
             self.next_checkpoint = (self.model.num_timesteps // cfg.checkpoint_every_steps
                                     + 1) * cfg.checkpoint_every_steps

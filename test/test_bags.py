@@ -132,7 +132,8 @@ def _graph_commands(ns: str, episodes: int, steps: int) -> tuple[list, list]:
                  overrides={'mode': 'frozen'}, namespace=ns)]
     ctrl = [str(node_executable('controller'))] + params_args(
         overrides={'episodes': episodes, 'episode_steps': steps, 'reset_reward': True,
-                   'reset_disturbance': True, 'seed': 3}, namespace=ns)
+                   'reset_disturbance': True, 'seed': 3, 'peer_timeout_s': 60.0},
+        namespace=ns)
     return peers, ctrl
 
 
@@ -141,12 +142,18 @@ def fly_recorded(env, ns, out_dir: Path, log_dir: Path, episodes=EPISODES,
     """Record the PID controller flying against simulator, disturbance and reward."""
     peers, ctrl = _graph_commands(ns, episodes, steps)
     with recording([ns], out_dir, name='graph', env=env, log_dir=log_dir) as bag:
-        with node_processes(peers, env, log_dir):
-            # Discovery between the recorder and the peers settles before the first step
-            # (a recorder that joins late misses what was published before, like ros2 bag).
+        # The controller first, then a pause: the recorder has matched it before it commands
+        # (a recorder that joins late misses what was published before, as ros2 bag does).
+        proc = subprocess.Popen(ctrl, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        try:
             time.sleep(2.0)
-            proc = subprocess.run(ctrl, env=env, capture_output=True, text=True, timeout=90)
-            assert proc.returncode == 0, proc.stderr
+            with node_processes(peers, env, log_dir):
+                _, err = proc.communicate(timeout=90)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 0, err
     return bag
 
 

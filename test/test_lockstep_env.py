@@ -54,6 +54,24 @@ def test_graph_env_matches_the_in_process_env_across_resets(ros_env, ros_namespa
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize('mode', ['composed', 'processes'])
+def test_with_disturbances_the_graph_env_still_matches(ros_env, ros_namespace, mode, tmp_path):
+    # A force and a wind model, so both channels and their seeding cross the wire.
+    disturbance = {'models': ['gaussian', 'arma_wind'], 'gaussian': {'sigma_n': [0.02] * 3}}
+    seeds = [31, 32]
+    twin = rollout(HoverEnv(TASK, reward=REWARD, disturbance=disturbance), seeds)
+    calm = rollout(HoverEnv(TASK, reward=REWARD), seeds)
+    env = LockstepHoverEnv(TASK, reward=REWARD, mode=mode, namespace=ros_namespace,
+                           log_dir=tmp_path, disturbance=disturbance)
+    try:
+        rows = rollout(env, seeds)
+    finally:
+        env.close()
+    assert np.max(np.abs(twin[5][:3] - calm[5][:3])) > 1e-4  # the disturbance acts
+    assert_same(rows, twin)
+
+
+@pytest.mark.slow
 def test_two_namespaced_graphs_each_match_their_own_twin(ros_env, ros_namespace):
     envs = [LockstepHoverEnv(TASK, reward=REWARD, mode='composed',
                              namespace=f'{ros_namespace}/quad_{i}') for i in range(2)]

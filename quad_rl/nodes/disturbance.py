@@ -28,12 +28,12 @@ RATE_PARAMS = ('pyb_freq_hz', 'ctrl_freq_hz')
 RESET_FIELDS = ('seed', 'episode')
 
 
-def _flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+def flatten_parameters(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     """Nested ``ros__parameters`` to dotted ROS names."""
     flat: dict[str, Any] = {}
     for key, value in params.items():
         if isinstance(value, Mapping):
-            flat.update(_flatten(value, f'{prefix}{key}.'))
+            flat.update(flatten_parameters(value, f'{prefix}{key}.'))
         else:
             flat[f'{prefix}{key}'] = value
     return flat
@@ -76,7 +76,7 @@ class DisturbanceNode(Node):
         # parameter file holds is declared; the defaults of every model are declared too.
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
                          **kwargs)
-        defaults = _flatten(default_ros_parameters())
+        defaults = flatten_parameters(default_ros_parameters())
         defaults.update({k: getattr(SimConfig(), k) for k in RATE_PARAMS})
         for name, value in defaults.items():
             if not self.has_parameter(name):

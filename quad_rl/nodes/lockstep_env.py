@@ -20,28 +20,32 @@ from sensor_msgs.msg import JointState
 
 from quad_rl.graph import node_executable, node_processes, params_args, ros_environment
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.nodes.disturbance import DisturbanceNode, flatten_parameters
 from quad_rl.nodes.conversions import odometry_to_state, parameter, rotor_message, stamp_ns
 from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.reward import reward_values
+from quad_rl.nodes.reward import RewardNode, reward_values
+from quad_rl.nodes.simulator import SimulatorNode
 from quad_rl.physics import SimConfig
 from quad_rl.reward import RewardConfig
 
 GRAPH_MODES = ('composed', 'processes', 'external')
+PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
 
 
 class LockstepHoverEnv(gym.Env):
     """The hover task of :class:`quad_rl.hover_env.HoverEnv`, with the simulator and the
     reward node on the other side of real topics: in this process on one executor
     (``composed``), as the installed executables (``processes``), or already running
-    (``external``, e.g. from a launch file). For the same seed and actions it returns what
-    HoverEnv returns, step for step."""
+    (``external``, e.g. from a launch file), plus the disturbance node when ``disturbance``
+    holds its parameters. For the same seed and actions it returns what HoverEnv returns,
+    step for step."""
 
     metadata = {'render_modes': []}
 
     def __init__(self, task: HoverTaskConfig | None = None, sim: SimConfig | None = None,
                  reward: RewardConfig | None = None, mode: str = 'composed',
                  namespace: str = '', context=None, peer_timeout_s: float = 10.0,
-                 step_timeout_s: float = 5.0, log_dir=None):
+                 step_timeout_s: float = 5.0, log_dir=None, disturbance: dict | None = None):
         super().__init__()
         if mode not in GRAPH_MODES:
             raise ValueError(f'mode={mode!r} is invalid: expected one of {GRAPH_MODES}')
@@ -67,20 +71,22 @@ class LockstepHoverEnv(gym.Env):
         self._peers = []
         sim_params = {f.name: getattr(self.sim_cfg, f.name)
                       for f in dataclasses.fields(SimConfig)}
-        reward_params = dataclasses.asdict(self.reward_cfg)
+        sim_params['wait_for_disturbance'] = bool(disturbance)
+        peers = [('simulator', sim_params), ('reward', dataclasses.asdict(self.reward_cfg))]
+        if disturbance:
+            peers.append(('disturbance', dict(flatten_parameters(disturbance),
+                                              ctrl_freq_hz=self.sim_cfg.ctrl_freq_hz,
+                                              pyb_freq_hz=self.sim_cfg.pyb_freq_hz)))
         if mode == 'composed':
-            from quad_rl.nodes.reward import RewardNode
-            from quad_rl.nodes.simulator import SimulatorNode
-            for cls, params in ((SimulatorNode, sim_params), (RewardNode, reward_params)):
-                peer = cls(context=context, parameter_overrides=[
+            for name, params in peers:
+                peer = PEER_NODES[name](context=context, parameter_overrides=[
                     Parameter(k, value=v) for k, v in params.items()], **ns)
                 self._peers.append(peer)
                 self.executor.add_node(peer)
         elif mode == 'processes':
             commands = [[str(node_executable(name))] + params_args(overrides=params,
                                                                    namespace=namespace)
-                        for name, params in (('simulator', sim_params),
-                                             ('reward', reward_params))]
+                        for name, params in peers]
             env = ros_environment(int(context.get_domain_id()))
             self._stack.enter_context(node_processes(commands, env, log_dir))
 
@@ -96,6 +102,8 @@ class LockstepHoverEnv(gym.Env):
                                                          LOOP_QOS)
         self._sim_reset = self.node.create_client(SetParameters, 'reset')
         self._reward_reset = self.node.create_client(SetParameters, 'reward/reset')
+        self._disturbance_reset = (self.node.create_client(SetParameters, 'disturbance/reset')
+                                   if disturbance else None)
         self._episode = -1
         self._steps = 0
         self._wait_for_peers(peer_timeout_s)
@@ -110,6 +118,9 @@ class LockstepHoverEnv(gym.Env):
                   ('reward node reward publisher',
                    lambda: self._reward_sub.get_publisher_count()),
                   ('reward node reward/reset service', self._reward_reset.service_is_ready))
+        if self._disturbance_reset is not None:
+            checks += (('disturbance node disturbance/reset service',
+                        self._disturbance_reset.service_is_ready),)
         deadline = time.monotonic() + timeout_s
         while True:
             missing = [name for name, ok in checks if not ok()]
@@ -174,8 +185,10 @@ class LockstepHoverEnv(gym.Env):
         start = self.task.start_position(self.np_random)
         sim_seed = int(self.np_random.integers(2**31))
         self._episode += 1
-        self._call_reset(self._reward_reset, [parameter('seed', sim_seed),
-                                              parameter('episode', self._episode)])
+        episode = [parameter('seed', sim_seed), parameter('episode', self._episode)]
+        self._call_reset(self._reward_reset, episode)
+        if self._disturbance_reset is not None:
+            self._call_reset(self._disturbance_reset, episode)
         self._state_msg = None
         self._call_reset(self._sim_reset, [parameter('seed', sim_seed),
                                            parameter('position_m', start.tolist())])
