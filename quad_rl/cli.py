@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -46,8 +48,9 @@ def _fly(args) -> int:
 
 
 def _train(args) -> int:
+    from quad_rl.bags import recording
     from quad_rl.graph import apply_ros_environment, share_dir
-    from quad_rl.training import load_train_config, train
+    from quad_rl.training import env_namespace, load_train_config, run_dir_for, train
 
     cfg = load_train_config(args.config or share_dir() / 'config' / 'train_hover.yaml',
                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
@@ -56,8 +59,14 @@ def _train(args) -> int:
         apply_ros_environment()
     print(f'training {cfg.algo.upper()} for {cfg.total_timesteps} steps on the hover task '
           f'({cfg.graph}, {cfg.n_envs} env(s))')
+    run_dir = Path(args.resume) if args.resume else run_dir_for(cfg, Path(args.out))
+    record = cfg.graph != 'in-process' and not args.no_record
     try:
-        run_dir = train(cfg, Path(args.out), resume=Path(args.resume) if args.resume else None)
+        # Every loop topic of every env into one bag, started before the graph.
+        with (recording([env_namespace(i) for i in range(cfg.n_envs)], run_dir / 'bags',
+                        name=run_dir.name, env=dict(os.environ), log_dir=run_dir / 'logs')
+              if record else contextlib.nullcontext()):
+            train(cfg, Path(args.out), run_dir=run_dir)
     except KeyboardInterrupt:
         print('interrupted: the latest checkpoint is in the run folder (--resume it)',
               file=sys.stderr)
@@ -67,7 +76,8 @@ def _train(args) -> int:
           f'({result["train_steps_per_s"]:.0f} steps/s); evaluation on '
           f'{len(result["episodes"])} held-out seeds: mean distance over the last 5 s '
           f'{result["mean_distance_last_5s_m"]:.3f} m, crashes {result["crashes"]}')
-    print(f'wrote {run_dir}/final.zip, eval.json, eval.png')
+    print(f'wrote {run_dir}/final.zip, eval.json, eval.png'
+          + (f', bags/{run_dir.name}/' if record else ''))
     return 0
 
 
@@ -124,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--seed', type=int)
     tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
     tr.add_argument('--resume', help='a run folder to continue from its latest checkpoint')
+    tr.add_argument('--no-record', action='store_true',
+                    help='do not record the graph\'s topics to a bag (default: record)')
     tr.set_defaults(func=_train)
     ev = sub.add_parser('eval', help='evaluate a trained policy on held-out seeds')
     ev.add_argument('run', help='run folder written by quad-rl train')

@@ -199,12 +199,16 @@ def plot_overview(graphs, windows, path: Path, max_lines: int = 20) -> None:
         if len(reward) > 1:
             ax_w.plot(t[1:], reward[1:], lw=1)
         t, force = g.force.arrays(w['start_ns'], w['stop_ns'])
-        if len(force):
+        if len(force) and np.any(force):
             ax_f.plot(t, np.linalg.norm(force, axis=1), lw=1)
+        t, wind = g.wind.arrays(w['start_ns'], w['stop_ns'])
+        if len(wind):
+            ax_f.plot(t, np.linalg.norm(wind, axis=1), '--', lw=1)
     ax_d.set(ylabel='distance to target [m]', title='distance to target')
     ax_r.set(ylabel='mean rotor speed [rad/s]', title='rotor speed')
     ax_w.set(ylabel='reward', title='training reward', xlabel='time in episode [s]')
-    ax_f.set(ylabel='|force| [N]', title='disturbance force', xlabel='time in episode [s]')
+    ax_f.set(ylabel='|force| [N] (solid), |wind| [m/s] (dashed)', title='disturbance',
+             xlabel='time in episode [s]')
     if len(windows) <= 10:
         ax_d.legend(fontsize=7)
     for ax in axes.flat:

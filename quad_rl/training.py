@@ -71,6 +71,11 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
     return from_mapping(TrainConfig, data)
 
 
+def env_namespace(index: int) -> str:
+    """The namespace of the index-th env's simulator/reward(/disturbance) nodes."""
+    return f'/quad_{index}'
+
+
 def make_env_factory(cfg: TrainConfig, index: int, graph: str | None = None, log_dir=None):
     task, sim, reward = cfg.configs()
     graph = graph or cfg.graph
@@ -80,7 +85,7 @@ def make_env_factory(cfg: TrainConfig, index: int, graph: str | None = None, log
         if graph == 'in-process':
             return HoverEnv(task, sim, reward, disturbance=disturbance)
         from quad_rl.nodes.lockstep_env import LockstepHoverEnv
-        return LockstepHoverEnv(task, sim, reward, mode=graph, namespace=f'/quad_{index}',
+        return LockstepHoverEnv(task, sim, reward, mode=graph, namespace=env_namespace(index),
                                 log_dir=log_dir, disturbance=disturbance)
     return make
 
@@ -171,10 +176,11 @@ def plot_evaluation(result: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, out_root: Path, resume: Path | None = None,
+def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
           progress: bool = True) -> Path:
-    """Train; checkpoints every ``checkpoint_every_steps`` and on Ctrl-C; returns the run
-    folder holding final.zip, eval.json and eval.png."""
+    """Train in ``run_dir`` (default: a new folder under ``out_root``), continuing from its
+    latest checkpoint if it has one; checkpoints every ``checkpoint_every_steps`` and on
+    Ctrl-C; returns the run folder holding final.zip, eval.json and eval.png."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
@@ -182,7 +188,7 @@ def train(cfg: TrainConfig, out_root: Path, resume: Path | None = None,
 
     torch.set_num_threads(cfg.torch_threads)
     set_random_seed(cfg.seed)
-    run_dir = resume or run_dir_for(cfg, out_root)
+    run_dir = run_dir or run_dir_for(cfg, out_root)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(yaml.safe_dump(dataclasses.asdict(cfg)))
     venv = VecMonitor(DummyVecEnv([make_env_factory(cfg, i, log_dir=run_dir / 'logs')
@@ -193,10 +199,10 @@ def train(cfg: TrainConfig, out_root: Path, resume: Path | None = None,
     latest = run_dir / 'checkpoints' / 'latest.zip'
     if cfg.normalize:
         norm_path = run_dir / 'checkpoints' / 'latest_vecnormalize.pkl'
-        vecnorm = (VecNormalize.load(str(norm_path), venv) if resume and norm_path.exists()
+        vecnorm = (VecNormalize.load(str(norm_path), venv) if norm_path.exists()
                    else VecNormalize(venv, gamma=cfg.hyperparameters.get('gamma', 0.99)))
         venv = vecnorm
-    if resume and latest.exists():
+    if latest.exists():
         model = algo.load(str(latest), env=venv, device='cpu')
     else:
         model = algo('MlpPolicy', venv, seed=cfg.seed, device='cpu',

@@ -11,10 +11,12 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
+import rclpy
 
 from quad_rl.bags import (LOOP_TOPICS, Bag, BagError, BagWriter, recording, reindex,
                           typestore)
 from quad_rl.graph import node_executable, node_processes, params_args
+from quad_rl.nodes.recorder import wait_for_recorder
 
 EPISODES, STEPS = 2, 30
 
@@ -137,23 +139,27 @@ def _graph_commands(ns: str, episodes: int, steps: int) -> tuple[list, list]:
     return peers, ctrl
 
 
+PEER_TOPICS = ('odom', 'rotor_speed', 'episode', 'reward', 'reward/description',
+               'disturbance/wrench', 'disturbance/wind')
+
+
 def fly_recorded(env, ns, out_dir: Path, log_dir: Path, episodes=EPISODES,
                  steps=STEPS) -> Path:
     """Record the PID controller flying against simulator, disturbance and reward."""
     peers, ctrl = _graph_commands(ns, episodes, steps)
     with recording([ns], out_dir, name='graph', env=env, log_dir=log_dir) as bag:
-        # The controller first, then a pause: the recorder has matched it before it commands
-        # (a recorder that joins late misses what was published before, as ros2 bag does).
-        proc = subprocess.Popen(ctrl, env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
-        try:
-            time.sleep(2.0)
-            with node_processes(peers, env, log_dir):
-                _, err = proc.communicate(timeout=90)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-        assert proc.returncode == 0, err
+        with node_processes(peers, env, log_dir):
+            # The controller only once the recorder has every publisher of the peers: a
+            # recorder that matches late misses what came before, as ros2 bag does.
+            context = rclpy.Context()
+            rclpy.init(context=context)
+            try:
+                wait_for_recorder([f'{ns}/{t}' for t in PEER_TOPICS], context)
+            finally:
+                rclpy.try_shutdown(context=context)
+            proc = subprocess.run(ctrl, env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, timeout=90)
+        assert proc.returncode == 0, proc.stderr
     return bag
 
 

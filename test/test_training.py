@@ -42,7 +42,7 @@ def test_each_algorithm_trains_over_the_graph_checkpoints_and_resumes(
     assert first['train_steps'] == cfg.total_timesteps
     more = config(algo=algo, graph='composed', total_timesteps=2 * cfg.total_timesteps,
                   hyperparameters=hyper)
-    train(more, tmp_path, resume=run, progress=False)
+    train(more, tmp_path, run_dir=run, progress=False)
     second = json.loads((run / 'eval.json').read_text())
     assert second['train_steps'] == 2 * cfg.total_timesteps
     assert len(second['episodes']) == 2 and (run / 'eval.png').stat().st_size > 0
@@ -78,17 +78,18 @@ def test_the_shipped_config_loads_and_bad_values_are_one_line_errors(tmp_path):
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_path, sig):
     from stable_baselines3 import PPO
-    cmd = [str(node_executable('quad-rl')), 'train', '--graph', 'processes', '--steps',
-           '100000', '--out', str(tmp_path)]
+    cmd = [str(node_executable('quad-rl')), 'train', '--graph', 'processes', '--n-envs', '2',
+           '--steps', '100000', '--out', str(tmp_path)]
     proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
-        while not list(tmp_path.glob('*/logs/*.log')) and time.monotonic() < deadline:
+        # SB3 makes the TensorBoard run folder when learning starts.
+        while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
             time.sleep(0.2)
-        time.sleep(4.0)  # training under way
+        time.sleep(2.0)
         children = _descendants(proc.pid)
-        assert len(children) >= 2  # simulator and reward processes
+        assert len(children) >= 5  # recorder, two simulator and two reward processes
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=30)
     finally:
@@ -98,6 +99,11 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
     assert not [pid for pid in children if _alive(pid)]
+    # The recorder started with the run and was finalized on the way out.
+    from quad_rl.bags import Bag
+    with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
+        assert '/quad_0/odom' in bag.topics and bag.episodes()
+        assert next(iter(bag.messages(['/quad_1/reward'])), None) is not None
 
 
 def _descendants(pid: int) -> list[int]:

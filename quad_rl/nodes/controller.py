@@ -18,11 +18,13 @@ from quad_rl.nodes.conversions import (odometry_to_state, parameter, rotor_messa
                                        stamp_ns)
 from quad_rl.nodes.params import declare_config
 from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node
+from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 
 # The vehicle constants the controller's model needs, declared from SimConfig.
+RESET_ANSWER_S = 3.0
+RESET_ATTEMPTS = 3
 VEHICLE_PARAMS = ('mass_kg', 'kf', 'gravity_mps2', 'pyb_freq_hz', 'ctrl_freq_hz')
 
 
@@ -101,21 +103,41 @@ class ControllerNode(Node):
             self._finish(1)
 
     def _start_episode(self) -> None:
+        wait_for_known_subscribers(self, (self._cmd_pub,))
         self.pilot.reset()
         self._steps = 0
         self._reset_next(list(self._peer_resets) + [self._reset_client])
 
-    def _reset_next(self, clients: list) -> None:
-        """Call the reset services one after the other, the simulator's last."""
-        client = clients.pop(0)
+    def _reset_next(self, clients: list, attempt: int = 1) -> None:
+        """Call the reset services one after the other, the simulator's last. A call that
+        gets no answer within RESET_ANSWER_S is made again: Fast DDS can drop the answer to a
+        client whose response reader it has not matched yet."""
+        client = clients[0]
         request = SetParameters.Request(parameters=[
             parameter('seed', self.episode_cfg.seed), parameter('episode', self._episode)])
-        if not clients:
+        if len(clients) == 1:
             self._active = True
-        client.call_async(request).add_done_callback(
-            lambda future: self._on_reset_done(future, client.srv_name, clients))
+        future = client.call_async(request)
+        future.add_done_callback(lambda f: self._on_reset_done(f, client.srv_name, clients[1:]))
+
+        def check() -> None:
+            timer.cancel()
+            self.destroy_timer(timer)
+            if future.done():
+                return
+            client.remove_pending_request(future)
+            if attempt >= RESET_ATTEMPTS:
+                self.get_logger().error(f'{client.srv_name} did not answer {attempt} resets')
+                self._finish(1)
+                return
+            self.get_logger().warning(f'{client.srv_name} did not answer within '
+                                      f'{RESET_ANSWER_S} s: asking again')
+            self._reset_next(clients, attempt + 1)
+        timer = self.create_timer(RESET_ANSWER_S, check)
 
     def _on_reset_done(self, future, name: str, rest: list) -> None:
+        if future.cancelled():
+            return
         result = future.result().results[0]
         if not result.successful:
             self._active = False

@@ -19,7 +19,7 @@ from quad_rl.disturbances import (MODELS, NODE_NAME, ComposedDisturbance, Distur
                                   parse_ros_parameters)
 from quad_rl.nodes.conversions import odometry_to_state, parameter_value, stamp_ns
 from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node
+from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import SimConfig
 
 # The control period the models step by comes from the simulator's rates, declared under the
@@ -155,6 +155,7 @@ class DisturbanceNode(Node):
             self.get_logger().info(f'parameters changed: {self._describe()}')
         self.disturbance.reset(seed)
         self._episode_start_ns = None
+        wait_for_known_subscribers(self, (self._wrench_pub, self._wind_pub))
         return response
 
     def _on_odom(self, msg: Odometry) -> None:

@@ -24,6 +24,7 @@ from quad_rl.nodes.disturbance import DisturbanceNode, flatten_parameters
 from quad_rl.nodes.conversions import odometry_to_state, parameter, rotor_message, stamp_ns
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.reward import RewardNode, reward_values
+from quad_rl.nodes.runtime import wait_for_known_subscribers
 from quad_rl.nodes.simulator import SimulatorNode
 from quad_rl.physics import SimConfig
 from quad_rl.reward import RewardConfig
@@ -170,9 +171,18 @@ class LockstepHoverEnv(gym.Env):
             del self._reward_msgs[old]
         return msg, odometry_to_state(msg), reward
 
-    def _call_reset(self, client, params: list) -> None:
-        future = client.call_async(SetParameters.Request(parameters=params))
-        self._wait(future, f'the answer of {client.srv_name}')
+    def _call_reset(self, client, params: list, attempts: int = 3) -> None:
+        """Call a reset service, asking again when no answer comes: Fast DDS can drop the
+        answer to a client whose response reader it has not matched yet."""
+        for attempt in range(1, attempts + 1):
+            future = client.call_async(SetParameters.Request(parameters=params))
+            try:
+                self._wait(future, f'the answer of {client.srv_name}')
+                break
+            except TimeoutError:
+                client.remove_pending_request(future)
+                if attempt == attempts:
+                    raise
         result = future.result().results[0]
         if not result.successful:
             raise RuntimeError(f'{client.srv_name} refused the reset: {result.reason}')
@@ -185,6 +195,7 @@ class LockstepHoverEnv(gym.Env):
         start = self.task.start_position(self.np_random)
         sim_seed = int(self.np_random.integers(2**31))
         self._episode += 1
+        wait_for_known_subscribers(self.node, (self._cmd_pub,))
         episode = [parameter('seed', sim_seed), parameter('episode', self._episode)]
         self._call_reset(self._reward_reset, episode)
         if self._disturbance_reset is not None:

@@ -19,12 +19,17 @@ from pathlib import Path
 import rclpy.logging
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 
 from quad_rl.bags import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES, BagError,
                           BagWriter, default_bag_name, header_stamp_ns, string_data)
 from quad_rl.config import ConfigError, field, require
 from quad_rl.nodes.params import declare_config
 from quad_rl.nodes.runtime import run_node
+
+MATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclasses.dataclass
@@ -118,6 +123,7 @@ class RecorderNode(Node):
         self.cfg = declare_config(self, RecorderConfig)
         topics = resolve_topics(self.cfg)
         self._last_stamp: dict[str, int] = {}
+        self._subs = []
         for ns, name, msgtype in topics:
             cls = message_class(msgtype)
             rel = name[len(ns) + 1:]
@@ -125,9 +131,9 @@ class RecorderNode(Node):
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL
                              if rel in LATCHED_TOPICS else DurabilityPolicy.VOLATILE)
-            self.create_subscription(
+            self._subs.append(self.create_subscription(
                 cls, name, lambda data, a=(ns, rel, name, msgtype): self._on_message(a, data),
-                qos, raw=True)
+                qos, raw=True))
         self.path = Path(self.cfg.out_dir) / (self.cfg.name or default_bag_name())
         try:
             self.writer = BagWriter(
@@ -141,8 +147,19 @@ class RecorderNode(Node):
         self._pending: dict[str, tuple[str, float, list]] = {}
         self.create_timer(min(self.cfg.flush_period_s, 0.1), self._add_pending)
         self.create_timer(self.cfg.flush_period_s, self._flush)
+        # Who is recorded, latched: a graph can wait for the recorder before it starts, since a
+        # recorder that matches a publisher late misses what came before (as ros2 bag does).
+        self._matched_pub = self.create_publisher(String, 'recorder/matched', MATCHED_QOS)
+        self._matched: dict[str, int] | None = None
+        self.create_timer(0.05, self._publish_matched)
         self.get_logger().info(f'recording {len(topics)} topics of namespaces '
                                f'{self.cfg.namespaces} to {self.path}')
+
+    def _publish_matched(self) -> None:
+        counts = {sub.topic_name: sub.get_publisher_count() for sub in self._subs}
+        if counts != self._matched:
+            self._matched = counts
+            self._matched_pub.publish(String(data=json.dumps(counts)))
 
     def _on_message(self, topic: tuple[str, str, str, str], data: bytes) -> None:
         ns, rel, name, msgtype = topic
@@ -198,3 +215,28 @@ class RecorderNode(Node):
 
 def main(args=None):
     sys.exit(run_node(RecorderNode, args))
+
+
+def wait_for_recorder(topics, context, timeout_s: float = 20.0) -> None:
+    """Block until the recorder reports a matched publisher on each of ``topics`` (fully
+    qualified names), so a graph started next is recorded from its first message."""
+    from quad_rl.nodes.runtime import spin
+    node = Node('recorder_waiter', context=context)
+    want = set(topics)
+    latest: dict[str, int] = {}
+
+    def on_matched(msg: String) -> None:
+        latest.clear()
+        latest.update(json.loads(msg.data))
+
+    def ready() -> bool:
+        return all(latest.get(t, 0) > 0 for t in want)
+    node.create_subscription(String, '/recorder/matched', on_matched, MATCHED_QOS)
+    try:
+        spin([node], context=context, timeout_s=timeout_s, stop=ready)
+    finally:
+        node.destroy_node()
+    if not ready():
+        missing = sorted(t for t in want if latest.get(t, 0) == 0)
+        raise TimeoutError(f'the recorder matched no publisher on {", ".join(missing)} '
+                           f'within {timeout_s} s')

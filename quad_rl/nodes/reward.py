@@ -54,7 +54,7 @@ from quad_rl.config import ConfigError, field, require
 from quad_rl.nodes.conversions import parameter_value, stamp_ns
 from quad_rl.nodes.params import declare_config
 from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node
+from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.reward import NUM_EVALUATORS, MultiPidReward, RewardConfig, RewardOutput
 
 REWARD_NAMES = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]
@@ -243,6 +243,7 @@ class RewardNode(Node):
             values[param.name] = value
         self.reward.reset()
         self._last_reset = {name: values.get(name) for name in RESET_FIELDS}
+        wait_for_known_subscribers(self, (self._reward_pub, self._description_pub))
         self._publish_description()
         return response
 

@@ -64,3 +64,13 @@ def run_node(factory, args=None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def wait_for_known_subscribers(node, publishers, timeout_s: float = 2.0) -> bool:
+    """Wait until each publisher is matched with every subscription the graph already lists
+    for its topic: called at an episode start, so an observer that joined before (a recorder,
+    a monitor) gets the episode from its first message."""
+    def matched() -> bool:
+        return all(pub.get_subscription_count() >= node.count_subscribers(pub.topic_name)
+                   for pub in publishers)
+    return wait_until(matched, timeout_s)

@@ -22,7 +22,7 @@ from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_me
                                        rotor_command_from_message, stamp_ns, ticks_to_stamp)
 from quad_rl.nodes.params import declare_config, validating_callback
 from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node
+from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 
 RESET_FIELDS = ('seed', 'episode', 'position_m', 'rpy_rad', 'velocity_mps',
@@ -126,6 +126,7 @@ class SimulatorNode(Node):
         self._command = None
         now = stamp_ns(self._stamp())
         self._prune(now)
+        wait_for_known_subscribers(self, (self._odom_pub, self._rotor_pub, self._episode_pub))
         self._episode_pub.publish(String(data=json.dumps({
             'episode': self._resets, 'seed': kwargs.get('seed'), 'start_stamp_ns': now,
             'position_m': state.position_m.tolist()})))
