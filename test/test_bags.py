@@ -134,7 +134,8 @@ def _graph_commands(ns: str, episodes: int, steps: int) -> tuple[list, list]:
                  overrides={'mode': 'frozen'}, namespace=ns)]
     ctrl = [str(node_executable('controller'))] + params_args(
         overrides={'episodes': episodes, 'episode_steps': steps, 'reset_reward': True,
-                   'reset_disturbance': True, 'seed': 3, 'peer_timeout_s': 60.0},
+                   'reset_disturbance': True, 'seed': 3, 'peer_timeout_s': 60.0,
+                   'command_subscribers': 2},
         namespace=ns)
     return peers, ctrl
 

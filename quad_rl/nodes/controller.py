@@ -40,6 +40,8 @@ class EpisodeConfig:
                                     '(disturbance/reset) at each episode start.')
     reset_reward: bool = field(False, 'Also reset the reward node (reward/reset) at each '
                                'episode start.')
+    command_subscribers: int = field(1, 'Start only once rotor_cmd has this many matched '
+                                     'subscribers (2 = the simulator and a recorder).')
     policy_run: str = field('', 'A run folder of quad-rl train: fly its trained policy '
                             'instead of the PID controller (empty = PID).')
 
@@ -48,6 +50,8 @@ class EpisodeConfig:
         require(self.episode_steps > 0, 'episode_steps', self.episode_steps, 'an integer > 0')
         require(self.seed >= 0, 'seed', self.seed, 'an integer >= 0')
         require(self.peer_timeout_s > 0, 'peer_timeout_s', self.peer_timeout_s, 'a value > 0')
+        require(self.command_subscribers >= 1, 'command_subscribers', self.command_subscribers,
+                'an integer >= 1')
 
 
 class ControllerNode(Node):
@@ -87,7 +91,8 @@ class ControllerNode(Node):
     def _wait_for_peers(self) -> None:
         missing = [what for what, ok in (
             ('odom publisher', self._odom_sub.get_publisher_count() > 0),
-            ('rotor_cmd subscriber', self._cmd_pub.get_subscription_count() > 0),
+            ('rotor_cmd subscriber(s)', self._cmd_pub.get_subscription_count()
+             >= self.episode_cfg.command_subscribers),
             ('reset service', self._reset_client.service_is_ready()),
             *((f'{c.srv_name} service', c.service_is_ready()) for c in self._peer_resets))
             if not ok]
