@@ -50,13 +50,17 @@ def _fly(args) -> int:
 def _train(args) -> int:
     from quad_rl.bags import recording
     from quad_rl.graph import apply_ros_environment, share_dir
-    from quad_rl.training import env_namespace, load_train_config, run_dir_for, train
+    from quad_rl.training import (env_namespace, load_train_config, request_stop, run_dir_for,
+                                  train)
 
     cfg = load_train_config(args.config or share_dir() / 'config' / 'train_hover.yaml',
                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
                              'total_timesteps': args.steps, 'n_envs': args.n_envs})
     if cfg.graph != 'in-process':
         apply_ros_environment()
+    # SIGTERM stops a run the way Ctrl-C does (checkpoint written, nodes stopped). The handler
+    # only asks: raising from it could interrupt rclpy's C++ mid-call.
+    signal.signal(signal.SIGTERM, request_stop)
     print(f'training {cfg.algo.upper()} for {cfg.total_timesteps} steps on the hover task '
           f'({cfg.graph}, {cfg.n_envs} env(s))')
     run_dir = Path(args.resume) if args.resume else run_dir_for(cfg, Path(args.out))
@@ -159,14 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    # SIGTERM stops a run the way Ctrl-C does: checkpoint written, started nodes stopped.
-    signal.signal(signal.SIGTERM, _interrupt)
     if argv[:1] == ['disturbances']:
         from quad_rl.disturbance_cli import main as disturbances_main
         return disturbances_main(argv[1:])

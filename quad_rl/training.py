@@ -7,6 +7,7 @@ import dataclasses
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,8 @@ from quad_rl.plots import write_atomically
 from quad_rl.reward import RewardConfig
 
 ALGOS = ('ppo', 'sac', 'a2c')
+# Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
+STOP = threading.Event()
 GRAPHS = ('in-process', 'composed', 'processes', 'external')
 
 
@@ -69,6 +72,10 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
         raise ConfigError(f'cannot read training config {path}: {exc}'.splitlines()[0]) from None
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return from_mapping(TrainConfig, data)
+
+
+def request_stop(*_) -> None:
+    STOP.set()
 
 
 def env_namespace(index: int) -> str:
@@ -222,6 +229,8 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
                                     + 1) * cfg.checkpoint_every_steps
 
         def _on_step(self) -> bool:
+            if STOP.is_set():
+                raise KeyboardInterrupt
             self.bar.update(self.training_env.num_envs)
             for info in self.locals.get('infos', []):
                 if 'episode' in info:

@@ -131,7 +131,17 @@ class LockstepHoverEnv(gym.Env):
                 self.close()
                 raise TimeoutError(f'peers not matched after {timeout_s} s: missing '
                                    f'{", ".join(missing)}')
-            self.executor.spin_once(timeout_sec=0.02)
+            self._spin(Future(), 0.02)
+
+    def _spin(self, future: Future, timeout_s: float = 0.1) -> None:
+        try:
+            self.executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+        except Exception:
+            # A signal shuts the context down under the executor, which may then fail in
+            # the middle of a callback: that is an interrupt, not an error of the graph.
+            if not self.context.ok():
+                raise KeyboardInterrupt from None
+            raise
 
     def _on_odom(self, msg: Odometry) -> None:
         if stamp_ns(msg.header.stamp) > self._last_ns:
@@ -156,7 +166,7 @@ class LockstepHoverEnv(gym.Env):
             if time.monotonic() > deadline:
                 raise TimeoutError(f'{what} did not arrive within {self.step_timeout_s} s: '
                                    'a node of the graph went quiet')
-            self.executor.spin_until_future_complete(future, timeout_sec=0.1)
+            self._spin(future)
 
     def _next_state(self):
         """Wait for the first state newer than the last one and its reward."""
