@@ -32,6 +32,7 @@ setup(
             'reward = quad_rl.nodes.reward:main',
             'recorder = quad_rl.nodes.recorder:main',
             'replay = quad_rl.nodes.replay:main',
+            'learner = quad_rl.cli:learner_main',
             'quad-rl = quad_rl.cli:main',
         ],
     },

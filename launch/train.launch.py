@@ -8,7 +8,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, SetEnvironmentVariable
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -23,8 +23,9 @@ def generate_launch_description():
         Node(package='quad_rl', executable='simulator', namespace=ns, output='screen',
              parameters=[os.path.join(config, 'simulator.yaml'),
                          {'initial_position_m': [0.0, 0.0, 1.0]}]),
+        # Must match the reward section of config/train_hover.yaml, which the learner uses.
         Node(package='quad_rl', executable='reward', namespace=ns, output='screen',
-             parameters=[{'mode': 'env'}]),
-        ExecuteProcess(cmd=['quad-rl', 'train', '--graph', 'external', '--steps',
-                            LaunchConfiguration('steps')], output='screen'),
+             parameters=[{'mode': 'env', 'k_exponent': 0.5}]),
+        Node(package='quad_rl', executable='learner', output='screen',
+             arguments=['--n-envs', '1', '--steps', LaunchConfiguration('steps')]),
     ])

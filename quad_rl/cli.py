@@ -180,5 +180,16 @@ def main(argv=None) -> int:
         return 2
 
 
+def learner_main(argv=None) -> int:
+    """``ros2 run quad_rl learner [train options]``: the learner joining a graph that is
+    already running (launch/train.launch.py), i.e. ``quad-rl train --graph external``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if '--ros-args' in argv:  # ros2 run / launch may append ROS arguments: not ours
+        argv = argv[:argv.index('--ros-args')]
+    if '--graph' not in argv:
+        argv = ['--graph', 'external'] + argv
+    return main(['train'] + argv)
+
+
 if __name__ == '__main__':
     sys.exit(main())

@@ -21,7 +21,8 @@ from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 
 
-@pytest.mark.parametrize('name', ['simulator', 'controller', 'quad-rl'])
+@pytest.mark.parametrize('name', ['simulator', 'controller', 'disturbance', 'reward',
+                                  'learner', 'recorder', 'replay', 'quad-rl'])
 def test_ros2_run_executables_are_installed(name):
     path = node_executable(name)
     assert path.parent.parts[-2:] == ('lib', 'quad_rl') and path.stat().st_mode & 0o111
