@@ -58,8 +58,9 @@ def _train(args) -> int:
                              'total_timesteps': args.steps, 'n_envs': args.n_envs})
     if cfg.graph != 'in-process':
         apply_ros_environment()
-    # SIGTERM stops a run the way Ctrl-C does (checkpoint written, nodes stopped). The handler
+    # Ctrl-C and SIGTERM ask the run to stop (checkpoint written, nodes stopped); the handler
     # only asks: raising from it could interrupt rclpy's C++ mid-call.
+    signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
     print(f'training {cfg.algo.upper()} for {cfg.total_timesteps} steps on the hover task '
           f'({cfg.graph}, {cfg.n_envs} env(s))')

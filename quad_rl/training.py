@@ -250,10 +250,14 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
     try:
         model.learn(total_timesteps=max(0, cfg.total_timesteps - model.num_timesteps),
                     callback=Progress(), reset_num_timesteps=False, tb_log_name='run')
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, RuntimeError) as exc:
+        # After a stop request, rclpy (whose signal handler also shuts the graph down) can
+        # fail mid-call with a RuntimeError: that is the interrupt too.
+        if isinstance(exc, RuntimeError) and not STOP.is_set():
+            raise
         save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
         venv.close()
-        raise
+        raise KeyboardInterrupt from None
     wall_s = time.monotonic() - started
     save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
     final = save_atomically(model, vecnorm, run_dir, 'final')

@@ -88,6 +88,8 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
         while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
             time.sleep(0.2)
         time.sleep(2.0)
+        if proc.poll() is not None:
+            pytest.fail(f'training ended before the signal: {proc.communicate()[1]}')
         children = _descendants(proc.pid)
         assert len(children) >= 5  # recorder, two simulator and two reward processes
         proc.send_signal(sig)
