@@ -158,21 +158,28 @@ class LockstepHoverEnv(gym.Env):
                 and stamp_ns(self._state_msg.header.stamp) in self._reward_msgs):
             self._waiting.set_result(True)
 
-    def _wait(self, future: Future, what: str) -> None:
-        deadline = time.monotonic() + self.step_timeout_s
+    def _wait(self, future: Future, what: str, resend=None) -> None:
+        """Spin until ``future`` is done; every second without it, call ``resend`` (the
+        simulator steps once per stamp, so a repeated command is harmless)."""
+        start = time.monotonic()
+        next_resend = start + 1.0
         while not future.done():
             if not self.context.ok():
                 raise KeyboardInterrupt
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > start + self.step_timeout_s:
                 raise TimeoutError(f'{what} did not arrive within {self.step_timeout_s} s: '
                                    'a node of the graph went quiet')
+            if resend is not None and now > next_resend:
+                resend()
+                next_resend = now + 1.0
             self._spin(future)
 
-    def _next_state(self):
+    def _next_state(self, resend=None):
         """Wait for the first state newer than the last one and its reward."""
         self._waiting = Future()
         self._check_complete()
-        self._wait(self._waiting, 'the next state and its reward')
+        self._wait(self._waiting, 'the next state and its reward', resend)
         msg = self._state_msg
         t = stamp_ns(msg.header.stamp)
         self._last_ns = t
@@ -219,9 +226,13 @@ class LockstepHoverEnv(gym.Env):
         return self.task.observe(state), self.task.info(state)
 
     def step(self, action):
-        self._cmd_pub.publish(rotor_message(self.task.rotor_speeds_rad_s(action),
-                                            self._msg.header.stamp, self._cmd))
-        self._msg, state, reward = self._next_state()
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f'action={np.asarray(action).tolist()} is invalid: expected '
+                             'finite numbers in [-1, 1]')
+        cmd = rotor_message(self.task.rotor_speeds_rad_s(action), self._msg.header.stamp,
+                            self._cmd)
+        self._cmd_pub.publish(cmd)
+        self._msg, state, reward = self._next_state(resend=lambda: self._cmd_pub.publish(cmd))
         self._steps += 1
         terminated = self.task.terminated(state)
         truncated = not terminated and self._steps >= self.task.max_steps
