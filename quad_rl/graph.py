@@ -72,6 +72,14 @@ def params_args(*params_files: str | Path, overrides: dict | None = None,
     return args
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent dies, however it dies (Linux prctl), so a
+    crashed or killed launcher never leaves nodes behind."""
+    import ctypes
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 @contextmanager
 def node_processes(commands: list[list[str]], env: dict[str, str], log_dir: Path | None = None):
     """Start each command as its own process group; on exit stop them all (SIGINT, then
@@ -86,7 +94,8 @@ def node_processes(commands: list[list[str]], env: dict[str, str], log_dir: Path
                 out = open(log_dir / f'{Path(cmd[0]).name}.log', 'wb')
                 logs.append(out)
             procs.append(subprocess.Popen(cmd, env=full_env, stdout=out,
-                                          stderr=subprocess.STDOUT, start_new_session=True))
+                                          stderr=subprocess.STDOUT, start_new_session=True,
+                                          preexec_fn=_die_with_parent))
         yield procs
     finally:
         for proc in procs:

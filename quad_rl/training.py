@@ -254,6 +254,7 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
         # After a stop request, rclpy (whose signal handler also shuts the graph down) can
         # fail mid-call with a RuntimeError: that is the interrupt too.
         if isinstance(exc, RuntimeError) and not STOP.is_set():
+            venv.close()
             raise
         save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
         venv.close()
