@@ -156,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument('--episode-figures', type=int, default=10,
                      help='one figure for each of the first N episodes (default 10)')
     rep.set_defaults(func=_report)
+    sub.add_parser('experiment', add_help=False, help="run one of the paper's studies "
+                   '(see quad-rl experiment --help)')
     sub.add_parser('replay', add_help=False, help='publish a bag back onto its topics '
                    '(see quad-rl replay --help)')
     # Listed here for --help; main() hands the words after it to quad_rl.disturbance_cli.
@@ -169,6 +171,9 @@ def main(argv=None) -> int:
     if argv[:1] == ['disturbances']:
         from quad_rl.disturbance_cli import main as disturbances_main
         return disturbances_main(argv[1:])
+    if argv[:1] == ['experiment']:
+        from quad_rl.experiments import main as experiment_main
+        return experiment_main(argv[1:])
     if argv[:1] == ['replay']:
         from quad_rl.nodes.replay import main as replay_main
         return replay_main(argv[1:])

@@ -25,6 +25,11 @@ ALGOS = ('ppo', 'sac', 'a2c')
 # Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
 STOP = threading.Event()
 GRAPHS = ('in-process', 'composed', 'processes', 'external')
+# Per-step series of an evaluated episode (left out of eval.json).
+SERIES = ('distance_m', 'rotor_rpm')
+# One row per finished training episode (episodes.csv): the env metric beside the own reward.
+EPISODE_COLUMNS = ('timesteps', 'env', 'length', 'reward_return', 'env_return',
+                   'mean_distance_m', 'final_distance_m')
 
 
 @dataclasses.dataclass
@@ -151,7 +156,7 @@ def evaluate(policy_path: Path, cfg: TrainConfig, seeds, graph: str = 'in-proces
             episodes.append({'seed': int(seed), 'crashed': crashed,
                              'distance_last_5s_m': float(np.mean(distances[-tail:])),
                              'mean_rotor_rpm': float(np.mean(rpm)) if rpm else 0.0,
-                             'distance_m': distances})
+                             'distance_m': distances, 'rotor_rpm': rpm})
     finally:
         env.close()
     ok = [e['distance_last_5s_m'] for e in episodes if not e['crashed']]
@@ -181,6 +186,39 @@ def plot_evaluation(result: dict, path: Path, title: str) -> None:
     ax.legend(loc='upper right')
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
+
+
+class EpisodeLog:
+    """Appends a row of EPISODE_COLUMNS to ``path`` for each finished training episode; on
+    resuming, drops the rows written after the checkpoint it resumes from, so a curve never
+    counts an episode twice."""
+
+    def __init__(self, path: Path, resumed_at: int, n_envs: int):
+        rows = []
+        if path.exists():
+            lines = path.read_text().splitlines()[1:]
+            rows = [r for r in lines if r and int(r.split(',')[0]) <= resumed_at]
+        path.write_text(','.join(EPISODE_COLUMNS) + '\n' + ''.join(r + '\n' for r in rows))
+        self._file = path.open('a')
+        self._sums = np.zeros((n_envs, 3))  # env_return, distance sum, steps
+
+    def add(self, env: int, info: dict, timesteps: int) -> None:
+        self._sums[env] += (info.get('env_reward', 0.0), info['distance_m'], 1)
+        if 'episode' in info:
+            env_return, distance, steps = self._sums[env]
+            self._file.write(f'{timesteps},{env},{info["episode"]["l"]},'
+                             f'{info["episode"]["r"]:.6g},{env_return:.6g},'
+                             f'{distance / steps:.6g},{info["distance_m"]:.6g}\n')
+            self._file.flush()
+            self._sums[env] = 0.0
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def read_episode_log(path: Path) -> np.ndarray:
+    """episodes.csv as a structured array (named by EPISODE_COLUMNS)."""
+    return np.genfromtxt(path, delimiter=',', names=True, ndmin=1)
 
 
 def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
@@ -220,6 +258,8 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
 
         def _on_training_start(self) -> None:
             from tqdm import tqdm
+            self.log = EpisodeLog(run_dir / 'episodes.csv', self.model.num_timesteps,
+                                  self.training_env.num_envs)
             # Redrawn twice a second on a terminal, every 10 s into a log file.
             self.bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps,
                             unit='step', disable=not progress, dynamic_ncols=True,
@@ -232,7 +272,8 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
             if STOP.is_set():
                 raise KeyboardInterrupt
             self.bar.update(self.training_env.num_envs)
-            for info in self.locals.get('infos', []):
+            for env, info in enumerate(self.locals.get('infos', [])):
+                self.log.add(env, info, self.model.num_timesteps)
                 if 'episode' in info:
                     self.distances.append(info['distance_m'])
                     self.bar.set_postfix(
@@ -245,6 +286,7 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
 
         def _on_training_end(self) -> None:
             self.bar.close()
+            self.log.close()
 
     started = time.monotonic()
     try:
@@ -268,7 +310,7 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
     result.update(train_wall_s=wall_s, train_steps=int(model.num_timesteps),
                   train_steps_per_s=model.num_timesteps / max(wall_s, 1e-9))
     summary = {k: v for k, v in result.items() if k != 'episodes'}
-    summary['episodes'] = [{k: v for k, v in e.items() if k != 'distance_m'}
+    summary['episodes'] = [{k: v for k, v in e.items() if k not in SERIES}
                            for e in result['episodes']]
     write_atomically(run_dir / 'eval.json',
                      lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))

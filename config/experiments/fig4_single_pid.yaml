@@ -1,0 +1,22 @@
+# quad-rl experiment fig4_single_pid : the paper's Fig. 4 (§6.1). PPO trained with the
+# multi-PID self-attention reward against PPO trained with each of its five PID evaluators
+# alone (gains in config/reward.yaml, same order of magnitude), evaluated on the same
+# environment metric with no disturbance.
+name: fig4_single_pid
+title: 'Fig. 4: attention reward vs each single PID evaluator (PPO)'
+base: train_hover.yaml
+axes:
+  reward:
+    - {name: attention, label: attention (frozen), train: {reward: {mode: frozen}}}
+    - {name: pid0, label: PID 0 balanced, train: {reward: {mode: single_pid, single_pid_index: 0}}}
+    - {name: pid1, label: PID 1 stiff, train: {reward: {mode: single_pid, single_pid_index: 1}}}
+    - {name: pid2, label: PID 2 offset-averse, train: {reward: {mode: single_pid, single_pid_index: 2}}}
+    - {name: pid3, label: PID 3 damping, train: {reward: {mode: single_pid, single_pid_index: 3}}}
+    - {name: pid4, label: PID 4 lenient, train: {reward: {mode: single_pid, single_pid_index: 4}}}
+evaluations:
+  none: {}
+budgets:
+  tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
+  reduced: {steps: 50000, seeds: 5, eval_episodes: 10}
+  paper: {steps: 100000, seeds: 5, eval_episodes: 20}
+default_budget: reduced
