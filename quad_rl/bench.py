@@ -60,6 +60,22 @@ def bench_graph(steps: int, composed: bool) -> float:
     return rate
 
 
+def interleaved_medians(cases, rounds: int = 3) -> dict[str, tuple[float, list[float]]]:
+    """Run each (name, case) once per round, round after round, so that a change in the
+    machine's load hits every case alike; return each name's median steps/s and its per-round
+    rates. A case is a no-argument callable returning steps/s; a NaN (a round that failed)
+    is kept in the rates but left out of the median."""
+    samples: dict[str, list[float]] = {name: [] for name, _ in cases}
+    for _ in range(rounds):
+        for name, case in cases:
+            samples[name].append(float(case()))
+    medians = {}
+    for name, rates in samples.items():
+        ok = [r for r in rates if not np.isnan(r)]
+        medians[name] = (float(np.median(ok)) if ok else float('nan'), rates)
+    return medians
+
+
 def run_benchmarks(steps: int = 3000) -> dict[str, float]:
     """Print and return steps/s of each way of running a control step."""
     cases = [('(a) core simulator alone', lambda: bench_core(steps)),
@@ -77,14 +93,16 @@ def run_benchmarks(steps: int = 3000) -> dict[str, float]:
     return rates
 
 
-def bench_lockstep_env(steps: int, mode: str) -> float:
-    """Env steps/s of the hover env over the graph (hover action, no resets)."""
+def bench_lockstep_env(steps: int, mode: str, peer_timeout_s: float = 10.0) -> float:
+    """Env steps/s of the hover env over the graph (hover action, no resets); peer_timeout_s
+    bounds the (untimed) wait for the graph's nodes to come up."""
     from quad_rl.graph import apply_ros_environment
     from quad_rl.hover_env import HoverTaskConfig
     from quad_rl.nodes.lockstep_env import LockstepHoverEnv
     apply_ros_environment()
     return _hover_steps_rate(LockstepHoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0),
-                                              mode=mode, namespace='/bench'), steps)
+                                              mode=mode, namespace='/bench',
+                                              peer_timeout_s=peer_timeout_s), steps)
 
 
 def bench_ppo(steps: int, graph: str) -> float:

@@ -17,6 +17,9 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.requirements.sha256" 2>/dev/n
   "$VENV/bin/pip" install -q --disable-pip-version-check "setuptools==79.0.1" "wheel==0.48.0"
   "$VENV/bin/pip" install -q --disable-pip-version-check "torch==2.13.0"
   "$VENV/bin/pip" install -q --disable-pip-version-check -r requirements.txt
+  # The peer in bench/bench_pyflyt.py: PyFlyt declares numpy<2 but runs on the pinned 2.4.6,
+  # so it goes in without its dependencies (pinned above).
+  "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps "PyFlyt==0.29.0"
   echo "$want" > "$VENV/.requirements.sha256"
 fi
 set +u
