@@ -253,9 +253,16 @@ def _save_evaluation(result: dict, run_dir: Path, condition: str) -> None:
 
 # --- the grid (this process) ---------------------------------------------------------------
 
+# ROS domain ids for the runs: the other range ROS documents as safe on Linux, so runs never
+# share a domain with the tests and tools that draw theirs from 1..101.
+RUN_DOMAINS = range(215, 233)
+
+
 def _free_domain(used: set[int]) -> int:
     taken = used | {int(os.environ.get('ROS_DOMAIN_ID') or -1)}
-    return random.choice([d for d in range(1, 102) if d not in taken])
+    free = [d for d in RUN_DOMAINS if d not in taken] or [
+        d for d in range(1, 102) if d not in taken]
+    return random.choice(free)
 
 
 def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int,
@@ -512,19 +519,29 @@ def plot_training(exp: ExperimentConfig, runs: list[Run], path: Path, steps: int
             axes[r, c].set_xlabel('training steps')
         axes[r, 0].set_yscale('log')
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f'{exp.title or exp.name}: training (mean, 95 % CI over seeds)')
+    fig.suptitle(f'{exp.title or exp.name}: training (mean, 95 % CI over seeds)', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, format='png'))
     plt.close(fig)
 
 
 def plot_evaluations(exp: ExperimentConfig, runs: list[Run], path: Path) -> None:
-    """Per condition (columns): distance to target and mean rotor speed against time in the
-    held-out episodes, mean and 95 % CI over seeds of each seed's episode mean."""
+    """Per condition: distance to target and mean rotor speed against time in the held-out
+    episodes, mean and 95 % CI over seeds of each seed's episode mean. One condition: a row
+    per figure_by level, the two side by side; several: a column per condition."""
     from quad_rl.physics import SimConfig
     dt = 1.0 / SimConfig().ctrl_freq_hz
     groups = _panel_groups(exp, runs)
     conditions = list(exp.evaluations)
-    plt, fig, axes = _figure(2 * len(groups), len(conditions))
+    if len(conditions) == 1:
+        plt, fig, grid = _figure(len(groups), 2)
+
+        def panel(r, c, k):
+            return grid[r, k]
+    else:
+        plt, fig, grid = _figure(2 * len(groups), len(conditions))
+
+        def panel(r, c, k):
+            return grid[2 * r + k, c]
     for r, (title, lines) in enumerate(groups):
         for c, condition in enumerate(conditions):
             for i, (label, group) in enumerate(lines):
@@ -539,15 +556,15 @@ def plot_evaluations(exp: ExperimentConfig, runs: list[Run], path: Path) -> None
                         with warnings.catch_warnings():  # all-NaN columns: after every crash
                             warnings.simplefilter('ignore', RuntimeWarning)
                             per_seed[s, :d[name].shape[1]] = np.nanmean(d[name], axis=0)
-                    _band(axes[2 * r + k, c], np.arange(length) * dt, per_seed, label,
-                          f'C{i}')
-            axes[2 * r, c].set_yscale('log')
-            axes[2 * r, c].set_ylabel('distance to target [m]')
-            axes[2 * r + 1, c].set_ylabel('mean rotor speed [rpm]')
-            axes[2 * r + 1, c].set_xlabel('time [s]')
-            axes[2 * r, c].set_title(f'{title + ": " if title else ""}{condition}', fontsize=9)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f'{exp.title or exp.name}: evaluation (mean, 95 % CI over seeds)')
+                    _band(panel(r, c, k), np.arange(length) * dt, per_seed, label, f'C{i}')
+            for k, ylabel in enumerate(('distance to target [m]', 'mean rotor speed [rpm]')):
+                ax = panel(r, c, k)
+                ax.set_ylabel(ylabel)
+                ax.set_xlabel('time [s]')
+                ax.set_title(f'{title + ": " if title else ""}{condition}', fontsize=9)
+            panel(r, c, 0).set_ylim(bottom=0.0)
+    panel(0, 0, 0).legend(fontsize=7)
+    fig.suptitle(f'{exp.title or exp.name}: evaluation (mean, 95 % CI over seeds)', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, format='png'))
     plt.close(fig)
 
