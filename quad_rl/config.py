@@ -73,8 +73,8 @@ def from_mapping(cls: type[C], values: Mapping[str, Any], where: str = '') -> C:
     kwargs = {}
     for key, value in values.items():
         if key not in fields:
-            raise ConfigError(f'{prefix}{key} is not a known parameter: expected one of '
-                              f'{", ".join(sorted(fields))}')
+            raise ConfigError(f'{prefix}{key} is not a known parameter (given {value!r}): '
+                              f'expected one of {", ".join(sorted(fields))}')
         default = getattr(cls(), key)
         kwargs[key] = _coerce(f'{prefix}{key}', value, default)
     cfg = cls(**kwargs)
@@ -126,10 +126,10 @@ def split_params(values: Mapping[str, Any], classes: tuple[type, ...], where: st
     that none owns is a ConfigError. Mirrors what a node declares, for checking a parameter
     file before starting the node."""
     owned = {name for cls in classes for name in cls.__dataclass_fields__}
-    for key in values:
+    for key, value in values.items():
         if key not in owned:
-            raise ConfigError(f'{where}.{key} is not a known parameter: expected one of '
-                              f'{", ".join(sorted(owned))}')
+            raise ConfigError(f'{where}.{key} is not a known parameter (given {value!r}): '
+                              f'expected one of {", ".join(sorted(owned))}')
     return tuple(from_mapping(cls, {k: v for k, v in values.items()
                                     if k in cls.__dataclass_fields__}, where)
                  for cls in classes)

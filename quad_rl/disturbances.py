@@ -681,6 +681,14 @@ def parse_ros_parameters(params: Mapping[str, Any], models: Sequence[str] | None
         require(model in MODELS, f'{name}.model' if name in sections else 'model', model,
                 f'one of {", ".join(MODEL_NAMES)}')
         spec.append({'model': model, 'name': name, **section})
+    # A section that is not sampled is still checked: a typo in it is an error now, not when
+    # the section is first selected.
+    for name in set(sections) - {entry['name'] for entry in spec}:
+        section = dict(sections[name])
+        model = section.pop('model', name)
+        require(model in MODELS, f'{name}.model', model,
+                f'one of {", ".join(MODEL_NAMES)} (a section named otherwise needs a model key)')
+        build_model(model, section, name=name)
     return config, spec
 
 

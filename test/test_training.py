@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +81,12 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     from stable_baselines3 import PPO
     cmd = [str(node_executable('quad-rl')), 'train', '--graph', 'processes', '--n-envs', '2',
            '--steps', '100000', '--out', str(tmp_path)]
-    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    # A mark every process of this run inherits, to find any left over (reparented ones
+    # included); no discovery range, so quad-rl must choose LOCALHOST for its nodes itself.
+    mark = uuid.uuid4().hex
+    env = dict(ros_env, QUAD_RL_TEST_RUN=mark)
+    env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
@@ -90,8 +96,13 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
         time.sleep(2.0)
         if proc.poll() is not None:
             pytest.fail(f'training ended before the signal: {proc.communicate()[1]}')
-        children = _descendants(proc.pid)
-        assert len(children) >= 5  # recorder, two simulator and two reward processes
+        children = {pid: _script_name(pid) for pid in _descendants(proc.pid)}
+        assert sorted(children.values()) == ['recorder', 'reward', 'reward', 'simulator',
+                                             'simulator'], children
+        for pid in children:
+            started = _environ(pid)
+            assert started['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+            assert started['ROS_DOMAIN_ID'] == ros_env['ROS_DOMAIN_ID']
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=30)
     finally:
@@ -101,9 +112,12 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
     assert not [pid for pid in children if _alive(pid)]
+    assert _marked(mark) == []  # no process of the run left anywhere
     # The recorder started with the run and was finalized on the way out.
     from quad_rl.bags import Bag
-    with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
+    bag_dir = next(tmp_path.glob('*/bags/*'))
+    assert (bag_dir / 'metadata.yaml').is_file()
+    with Bag(bag_dir, repair=False) as bag:
         assert '/quad_0/odom' in bag.topics and bag.episodes()
         assert next(iter(bag.messages(['/quad_1/reward'])), None) is not None
 
@@ -112,6 +126,30 @@ def _descendants(pid: int) -> list[int]:
     out = subprocess.run(['ps', '-o', 'pid=', '--ppid', str(pid)], capture_output=True,
                          text=True).stdout.split()
     return [int(p) for p in out] + [d for p in out for d in _descendants(int(p))]
+
+
+def _environ(pid: int) -> dict[str, str]:
+    raw = Path(f'/proc/{pid}/environ').read_bytes().decode(errors='replace')
+    return dict(item.split('=', 1) for item in raw.split('\0') if '=' in item)
+
+
+def _script_name(pid: int) -> str:
+    """The node executable a process runs (a console script: python <script>)."""
+    argv = [a.decode() for a in Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0') if a]
+    return next((Path(a).name for a in argv if '/lib/quad_rl/' in a), Path(argv[0]).name)
+
+
+def _marked(mark: str) -> list[int]:
+    """Live processes whose environment carries QUAD_RL_TEST_RUN=mark."""
+    found = []
+    for path in Path('/proc').glob('[0-9]*'):
+        try:
+            if (_environ(int(path.name)).get('QUAD_RL_TEST_RUN') == mark
+                    and _alive(int(path.name))):
+                found.append(int(path.name))
+        except (OSError, ValueError):
+            continue
+    return found
 
 
 def _alive(pid: int) -> bool:

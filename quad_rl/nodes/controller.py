@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from quad_rl.config import field, require
 from quad_rl.nodes.conversions import (odometry_to_state, parameter, rotor_message,
                                        stamp_ns)
-from quad_rl.nodes.params import declare_config
+from quad_rl.nodes.params import declare_config, reject_unknown_parameters
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import SimConfig
@@ -64,6 +64,7 @@ class ControllerNode(Node):
         self.pid_cfg = declare_config(self, PidConfig)
         self.episode_cfg = declare_config(self, EpisodeConfig)
         self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
+        reject_unknown_parameters(self)
         if self.episode_cfg.policy_run:
             from quad_rl.training import PolicyPilot
             self.pilot = PolicyPilot(self.episode_cfg.policy_run)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
@@ -58,6 +60,20 @@ def odometry_to_state(msg: Odometry, rotor_rpm: np.ndarray | None = None) -> Qua
                      angular_velocity_rad_s=np.array([twist.angular.x, twist.angular.y,
                                                       twist.angular.z]),
                      rotor_rpm=np.zeros(4) if rotor_rpm is None else rotor_rpm)
+
+
+def invalid_odometry_field(msg: Odometry) -> tuple[str, list[float]] | None:
+    """(name, values) of the first pose or twist field of ``msg`` with a NaN or infinite
+    value (what a node uses of an Odometry), or None if all are finite."""
+    pose, twist = msg.pose.pose, msg.twist.twist
+    p, o, v, w = pose.position, pose.orientation, twist.linear, twist.angular
+    for name, values in (('pose.pose.position', [p.x, p.y, p.z]),
+                         ('pose.pose.orientation', [o.x, o.y, o.z, o.w]),
+                         ('twist.twist.linear', [v.x, v.y, v.z]),
+                         ('twist.twist.angular', [w.x, w.y, w.z])):
+        if not all(math.isfinite(x) for x in values):
+            return name, values
+    return None
 
 
 def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointState:

@@ -9,6 +9,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
 from quad_rl.config import ConfigError, from_mapping
+from quad_rl.disturbances import ROS_OWN_PARAMETERS
 
 C = TypeVar('C')
 
@@ -28,6 +29,19 @@ def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None) 
         param = node.declare_parameter(f.name, getattr(default, f.name), descriptor)
         values[f.name] = _plain(param.value)
     return from_mapping(cls, values, where=node.get_name())
+
+
+def reject_unknown_parameters(node: Node) -> None:
+    """A parameter given to the node (parameter file, ``-p`` or ``parameter_overrides``) that
+    it did not declare is a one-line ConfigError: rclpy would silently ignore it, so a typo
+    (``mas_kg:=0.03``) would fly the default. Call it after the node's last declaration."""
+    declared = set(node._parameters)
+    for name, param in node._parameter_overrides.items():
+        if name in declared or name.partition('.')[0] in ROS_OWN_PARAMETERS:
+            continue
+        raise ConfigError(f'{node.get_name()}.{name} is not a known parameter (given '
+                          f'{_plain(param.value)!r}): expected one of '
+                          f'{", ".join(sorted(declared - set(ROS_OWN_PARAMETERS)))}')
 
 
 def validating_callback(node: Node, cls: type, current: object):

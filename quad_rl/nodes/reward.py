@@ -16,8 +16,9 @@ Interface (the contract users, the learner and the recorder rely on):
   JointState is used as a stamped list of named float64 values because no custom message can
   be built here. The episode's first state (the first odom after ``reward/reset``) gets a
   reward too: it starts the evaluators' integral and motion terms, as ``HoverEnv.reset()``
-  steps the reward on the initial state; a learner ignores that value. A state whose position
-  is not finite gets no message (one error line) and leaves the evaluators untouched.
+  steps the reward on the initial state; a learner ignores that value. A state with a NaN
+  or infinite pose or twist value, or one not newer than the last state (stale), gets no
+  message (one log line) and leaves the evaluators untouched.
 * ``reward/description`` (std_msgs/String, reliable, transient local, depth 1): JSON of
   ``MultiPidReward.describe()`` plus ``"reset": {"seed", "episode"}`` of the last reset (null
   before the first), published at start and after every reset, so a bag or a late joiner
@@ -51,8 +52,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, require
-from quad_rl.nodes.conversions import parameter_value, stamp_ns
-from quad_rl.nodes.params import declare_config
+from quad_rl.nodes.conversions import invalid_odometry_field, parameter_value, stamp_ns
+from quad_rl.nodes.params import declare_config, reject_unknown_parameters
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.reward import NUM_EVALUATORS, MultiPidReward, RewardConfig, RewardOutput
@@ -130,6 +131,7 @@ class RewardNode(Node):
         super().__init__('reward', **kwargs)
         self.cfg = declare_config(self, RewardConfig)
         self.node_cfg = declare_config(self, RewardNodeConfig)
+        reject_unknown_parameters(self)
         self._fixed = {f.name for cls in (RewardConfig, RewardNodeConfig)
                        for f in dataclasses.fields(cls)}
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -257,13 +259,24 @@ class RewardNode(Node):
     def _on_odom(self, msg: Odometry) -> None:
         t = stamp_ns(msg.header.stamp)
         if t <= self._last_stamp:
+            # Sim time never runs backwards: an older state is from an earlier step or
+            # episode (a second simulator, a replay), and its reward would be wrong.
+            self.get_logger().warning(
+                f'stale odom: header.stamp={t * 1e-9:.9f} s is not newer than the last state '
+                f'(t={self._last_stamp * 1e-9:.9f} s): no reward')
             return
         self._last_stamp = t
+        # A broken state is rejected before the evaluators see it (its stamp is used up).
+        bad = invalid_odometry_field(msg)
+        if bad is not None:
+            self.get_logger().error(f'no reward for the odom at t={t * 1e-9:.6f} s: {bad[0]}='
+                                    f'{bad[1]} is invalid: expected finite numbers')
+            return
         p = msg.pose.pose.position
         try:
             out = self.reward.step((p.x, p.y, p.z))
         except (ValueError, FloatingPointError) as exc:
-            self.get_logger().error(f'no reward for the state at t={t * 1e-9:.6f} s: {exc}')
+            self.get_logger().error(f'no reward for the odom at t={t * 1e-9:.6f} s: {exc}')
             return
         self._reward_pub.publish(reward_message(out, msg.header.stamp, self._msg))
 

@@ -8,9 +8,10 @@ import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-from rclpy.task import Future
-
 from quad_rl.config import ConfigError
+
+# How often spin() looks at the futures, stop() and the deadline, s.
+SLICE_S = 0.05
 
 
 def spin(nodes, context=None, timeout_s: float | None = None, stop=None) -> None:
@@ -21,17 +22,22 @@ def spin(nodes, context=None, timeout_s: float | None = None, stop=None) -> None
     for node in nodes:
         executor.add_node(node)
     futures = [node.done for node in nodes if getattr(node, 'done', None) is not None]
-    forever = Future()
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
     try:
         # EventsExecutor waits forever (deaf to Ctrl-C) when given no timeout, so spin in
-        # short slices and check the futures, the context and the deadline in between.
-        while context.ok() and (deadline is None or time.monotonic() < deadline):
-            pending = [f for f in futures if not f.done()]
-            if (futures and not pending) or (stop is not None and stop()):
+        # short slices and check the futures, the context and the deadline in between. The
+        # slices are spin_once calls, not spin_until_future_complete: that leaks one Python
+        # object per call (the done callback it adds to the future), and a node process
+        # running for days would notice.
+        while context.ok():
+            now = time.monotonic()
+            end = now + SLICE_S if deadline is None else min(now + SLICE_S, deadline)
+            if (now >= end or (futures and all(f.done() for f in futures))
+                    or (stop is not None and stop())):
                 break
-            executor.spin_until_future_complete(pending[0] if pending else forever,
-                                                timeout_sec=0.1)
+            while now < end and context.ok():
+                executor.spin_once(timeout_sec=end - now)
+                now = time.monotonic()
     finally:
         executor.shutdown()
 

@@ -1,0 +1,171 @@
+"""Isolation: everything the project starts discovers on localhost only, and two graphs in
+different ROS domains, with the same node names and namespaces, run side by side without
+seeing each other: each gives exactly the rollout of its own seed."""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+from quad_rl.graph import (apply_ros_environment, node_processes, ros_environment,  # noqa: E402
+                           share_dir)
+from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
+
+ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
+                 'FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_IMPLEMENTATION')
+
+
+def environ_of(pid: int) -> dict[str, str]:
+    """The environment a process was started with (/proc/<pid>/environ)."""
+    raw = Path(f'/proc/{pid}/environ').read_bytes()
+    return dict(item.split('=', 1) for item in raw.decode(errors='replace').split('\0')
+                if '=' in item)
+
+
+def children_of(pid: int) -> list[int]:
+    """Direct children of ``pid`` (the parent pid field of /proc/*/stat)."""
+    found = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.fixture
+def clean_ros_environment(monkeypatch):
+    """No ROS discovery settings inherited from the shell: what the project picks by itself."""
+    for key in ROS_VARIABLES:
+        monkeypatch.delenv(key, raising=False)
+    return dict(os.environ)
+
+
+def test_ros_environment_defaults_to_localhost_discovery_and_a_random_domain(
+        clean_ros_environment, monkeypatch):
+    envs = [ros_environment() for _ in range(30)]
+    for env in envs:
+        assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+        assert 1 <= int(env['ROS_DOMAIN_ID']) <= 101
+        assert env['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+        profile = Path(env['FASTRTPS_DEFAULT_PROFILES_FILE'])
+        assert profile.is_file() and 'initialAnnouncements' in profile.read_text()
+    assert len({env['ROS_DOMAIN_ID'] for env in envs}) > 1
+    assert ros_environment(domain_id=7)['ROS_DOMAIN_ID'] == '7'
+    # A domain the user set is kept; so is a discovery range the user chose on purpose.
+    monkeypatch.setenv('ROS_DOMAIN_ID', '42')
+    assert ros_environment()['ROS_DOMAIN_ID'] == '42'
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
+    assert ros_environment()['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    assert apply_ros_environment()['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+
+def test_node_processes_start_with_the_ros_environment(clean_ros_environment, tmp_path):
+    env = ros_environment()
+    sleeper = [sys.executable, '-c', 'import time; time.sleep(30)']
+    with node_processes([sleeper, sleeper], env, tmp_path) as procs:
+        for proc in procs:
+            started = environ_of(proc.pid)
+            assert {k: started.get(k) for k in env} == env
+    assert all(proc.poll() is not None for proc in procs)
+
+
+@pytest.mark.parametrize('launch_file', ['fly.launch.py', 'train.launch.py'])
+def test_launch_files_default_to_localhost_discovery(launch_file):
+    text = (share_dir() / 'launch' / launch_file).read_text()
+    assert "SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE'" in text
+    assert "'LOCALHOST'" in text
+
+
+TASK = HoverTaskConfig(episode_s=1.5)
+
+
+def _action(k: int) -> np.ndarray:
+    # A climb-and-sink with a little differential thrust, as test_lockstep_env flies.
+    return 0.3 * np.sin(0.2 * k) + 0.01 * np.sin(0.3 * k + np.arange(4))
+
+
+def _rollout_rows(env, seed: int, steps: int) -> list[np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    rows = [obs.astype(float)]
+    for k in range(steps):
+        obs, reward, terminated, truncated, _ = env.step(_action(k))
+        rows.append(np.concatenate([obs, [reward, terminated, truncated]]))
+        if terminated or truncated:
+            obs, _ = env.reset()
+            rows.append(obs.astype(float))
+    return rows
+
+
+@pytest.mark.slow
+def test_two_graphs_in_two_domains_run_side_by_side_and_never_meet(ros_env, tmp_path):
+    """Two simulator/reward process pairs under the same names in the same namespace, one per
+    domain, driven step for step in turn: each returns exactly its own seed's rollout."""
+    import rclpy
+    from rclpy.node import Node
+
+    from quad_rl.hover_env import HoverEnv
+    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+
+    steps, seeds, namespace = 120, {'a': 1, 'b': 2}, '/quad_0'
+    domains = dict(zip('ab', random.SystemRandom().sample(range(1, 102), 2)))
+    before = set(children_of(os.getpid()))
+    contexts, observers, envs, listings = {}, {}, {}, {'a': [], 'b': []}
+    try:
+        for g, domain in domains.items():
+            contexts[g] = rclpy.Context()
+            rclpy.init(context=contexts[g], domain_id=domain)
+            observers[g] = Node(f'observer_{g}', context=contexts[g])
+            envs[g] = LockstepHoverEnv(TASK, mode='processes', namespace=namespace,
+                                       context=contexts[g], log_dir=tmp_path / g)
+        started = {pid: environ_of(pid) for pid in set(children_of(os.getpid())) - before}
+        obs = {g: envs[g].reset(seed=seeds[g])[0] for g in 'ab'}
+        rows = {g: [obs[g].astype(float)] for g in 'ab'}
+        for k in range(steps):
+            for g in 'ab':  # in turn: both graphs are mid-episode at every moment
+                o, reward, terminated, truncated, _ = envs[g].step(_action(k))
+                rows[g].append(np.concatenate([o, [reward, terminated, truncated]]))
+                if terminated or truncated:
+                    rows[g].append(envs[g].reset()[0].astype(float))
+            if k % 10 == 0:
+                for g in 'ab':
+                    listings[g].append(observers[g].get_node_names_and_namespaces())
+    finally:
+        for g in envs:
+            envs[g].close()
+        for g in contexts:
+            observers[g].destroy_node()
+            rclpy.try_shutdown(context=contexts[g])
+
+    # Every node process started: localhost discovery and its graph's own domain.
+    assert len(started) == 4  # a simulator and a reward node per graph
+    by_domain = sorted(env['ROS_DOMAIN_ID'] for env in started.values())
+    assert by_domain == sorted([str(domains['a'])] * 2 + [str(domains['b'])] * 2)
+    for env in started.values():
+        assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+    # Each observer lists its own graph, once, and never a node of the other domain.
+    own = [('simulator', namespace), ('reward', namespace), ('learner', namespace)]
+    for g, other in (('a', 'b'), ('b', 'a')):
+        for names in listings[g]:
+            assert (f'observer_{other}', '/') not in names
+            assert all(names.count(node) <= 1 for node in own), names
+        assert all(node in listings[g][-1] for node in own), listings[g][-1]
+
+    # Each graph gave exactly its own seed's rollout (the in-process twin, to 1e-9).
+    for g in 'ab':
+        twin = _rollout_rows(HoverEnv(TASK), seeds[g], steps)
+        assert len(rows[g]) == len(twin)
+        assert max(np.max(np.abs(a - b)) for a, b in zip(rows[g], twin)) <= 1e-9
+    assert np.max(np.abs(rows['a'][0] - rows['b'][0])) > 1e-3  # the seeds start apart
