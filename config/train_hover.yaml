@@ -13,6 +13,15 @@ graph: composed
 n_envs: 4
 normalize: true
 checkpoint_every_steps: 50000
+# A simulator/disturbance/reward node that goes quiet mid-run (named in the log within 2 s):
+# stop = checkpoint, stop the nodes, exit 3 naming it; wait = cut the episode short and wait
+# node_wait_s for it to be restarted (same namespace and parameters), then go on from a fresh
+# episode; restart = the same, restarting the node processes the run started (graph
+# processes). step_timeout_s: a step with no answer for this long, s, probes the peers (a
+# normal step takes ~1 ms; an exited child process is seen at once).
+on_node_loss: stop
+node_wait_s: 30.0
+step_timeout_s: 1.5
 task:
   action_scale: 0.15
   action_history_steps: 0

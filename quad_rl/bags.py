@@ -68,13 +68,31 @@ def string_data(data) -> str:
     return typestore().deserialize_cdr(bytes(data), 'std_msgs/msg/String').data
 
 
+def episode_end_record(start_stamp_ns: int, end_stamp_ns: int, outcome: str,
+                       reason: str = '', episode: int | None = None) -> str:
+    """The JSON of an episode-end record on the ``episode`` topic (published by the learner
+    when it ends an episode early, e.g. 'cut short' because a node went quiet): it names the
+    episode by the stamp of its first state, so the index can find it."""
+    return json.dumps({'episode': episode, 'start_stamp_ns': int(start_stamp_ns),
+                       'end_stamp_ns': int(end_stamp_ns), 'outcome': outcome,
+                       'reason': reason})
+
+
+def episode_record_stamp_ns(info: dict) -> int:
+    """The bag time of an ``episode`` record: its episode's start, or for an end record, the
+    episode's last state."""
+    return int(info.get('end_stamp_ns', info['start_stamp_ns']))
+
+
 class EpisodeIndex:
     """Episodes of each namespace, from the simulator's ``episode`` messages, the ``odom``
     states and the ``rotor_cmd`` commands. Topics of one graph arrive in any order relative to
-    each other, so states are assigned to episodes by stamp when the index is read."""
+    each other, so states are assigned to episodes by stamp when the index is read. An
+    end record (:func:`episode_end_record`) on ``episode`` sets its episode's outcome."""
 
     def __init__(self):
         self._starts: dict[str, list[dict]] = {}
+        self._ends: dict[str, dict[int, dict]] = {}
         self._states: dict[str, array] = {}
         self._commands: dict[str, array] = {}
 
@@ -83,6 +101,10 @@ class EpisodeIndex:
         if rel == 'episode':
             try:
                 info = json.loads(string_data(data))
+                if 'outcome' in info:
+                    self._ends.setdefault(ns, {})[int(info['start_stamp_ns'])] = {
+                        'outcome': str(info['outcome']), 'reason': str(info.get('reason', ''))}
+                    return
                 self._starts.setdefault(ns, []).append(
                     {'episode': int(info['episode']), 'seed': info.get('seed'),
                      'position_m': info.get('position_m'),
@@ -98,7 +120,8 @@ class EpisodeIndex:
         """One dict per episode: namespace, episode, seed, position_m (start), start_ns,
         end_ns (its last state), states, outcome. The outcome is what a bag can know: 'ended'
         when the episode's last state got no command (the learner ended it: terminated,
-        truncated or done), 'cut short' when it did (the bag stopped while it ran on)."""
+        truncated or done), 'cut short' when it did (the bag stopped while it ran on); an end
+        record's outcome (and its reason, as ``reason``) wins over both."""
         out = []
         for ns, starts in sorted(self._starts.items()):
             starts = sorted(starts, key=lambda e: e['start_ns'])
@@ -110,8 +133,14 @@ class EpisodeIndex:
                 hi = len(states) if stop is None else bisect.bisect_left(states, stop)
                 end = states[hi - 1] if hi > lo else e['start_ns']
                 cut = stop is None and end in commands
-                out.append({'namespace': ns, **e, 'end_ns': end, 'states': hi - lo,
-                            'outcome': 'cut short' if cut else 'ended'})
+                entry = {'namespace': ns, **e, 'end_ns': end, 'states': hi - lo,
+                         'outcome': 'cut short' if cut else 'ended'}
+                record = self._ends.get(ns, {}).get(e['start_ns'])
+                if record is not None:
+                    entry['outcome'] = record['outcome']
+                    if record['reason']:
+                        entry['reason'] = record['reason']
+                out.append(entry)
         return out
 
 

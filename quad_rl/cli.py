@@ -49,7 +49,7 @@ def _fly(args) -> int:
 
 def _train(args) -> int:
     from quad_rl.bags import recording
-    from quad_rl.graph import apply_ros_environment, share_dir
+    from quad_rl.graph import NodeLost, apply_ros_environment, share_dir
     from quad_rl.training import (env_namespace, load_train_config, request_stop, run_dir_for,
                                   train)
 
@@ -76,6 +76,10 @@ def _train(args) -> int:
         print('interrupted: the latest checkpoint is in the run folder (--resume it)',
               file=sys.stderr)
         return 130
+    except NodeLost as exc:  # on_node_loss: stop, or the node did not come back
+        print(f'quad-rl train: error: {exc}; the latest checkpoint is in '
+              f'{run_dir / "checkpoints"} (--resume it)', file=sys.stderr)
+        return 3
     result = json.loads((run_dir / 'eval.json').read_text())
     print(f'{result["train_steps"]} steps in {result["train_wall_s"]:.0f} s '
           f'({result["train_steps_per_s"]:.0f} steps/s); evaluation on '

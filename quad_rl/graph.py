@@ -14,6 +14,16 @@ from pathlib import Path
 PACKAGE = 'quad_rl'
 
 
+class NodeLost(RuntimeError):
+    """A peer node of a lockstep graph went quiet (its process exited, or it stopped
+    answering): ``nodes`` are the fully qualified names, e.g. ``['/quad_0/simulator']``."""
+
+    def __init__(self, nodes: list[str], detail: str):
+        self.nodes = list(nodes)
+        self.detail = detail
+        super().__init__(f'{", ".join(self.nodes)} went quiet: {detail}')
+
+
 def share_dir() -> Path:
     """The package's share directory (installed), or the source tree's root."""
     try:
@@ -80,22 +90,32 @@ def _die_with_parent() -> None:
     ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def start_node_process(cmd: list[str], env: dict[str, str], log_dir: Path | None = None,
+                       append: bool = False) -> subprocess.Popen:
+    """Start one command as its own process group that dies with this process; its output
+    goes to ``log_dir/<executable>.log`` (appended to, for a restart, when ``append``)."""
+    out = subprocess.DEVNULL
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        out = open(log_dir / f'{Path(cmd[0]).name}.log', 'ab' if append else 'wb')
+    try:
+        return subprocess.Popen(cmd, env=dict(os.environ, **env), stdout=out,
+                                stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=_die_with_parent)
+    finally:
+        if out is not subprocess.DEVNULL:
+            out.close()  # the child holds its own copy
+
+
 @contextmanager
 def node_processes(commands: list[list[str]], env: dict[str, str], log_dir: Path | None = None):
     """Start each command as its own process group; on exit stop them all (SIGINT, then
-    SIGKILL after 5 s) so no process outlives the run."""
-    procs, logs = [], []
-    full_env = dict(os.environ, **env)
+    SIGKILL after 5 s) so no process outlives the run. The yielded list may be appended to
+    (a restarted node): whatever it holds on exit is stopped."""
+    procs = []
     try:
         for cmd in commands:
-            out = subprocess.DEVNULL
-            if log_dir is not None:
-                log_dir.mkdir(parents=True, exist_ok=True)
-                out = open(log_dir / f'{Path(cmd[0]).name}.log', 'wb')
-                logs.append(out)
-            procs.append(subprocess.Popen(cmd, env=full_env, stdout=out,
-                                          stderr=subprocess.STDOUT, start_new_session=True,
-                                          preexec_fn=_die_with_parent))
+            procs.append(start_node_process(cmd, env, log_dir))
         yield procs
     finally:
         for proc in procs:
@@ -108,8 +128,6 @@ def node_processes(commands: list[list[str]], env: dict[str, str], log_dir: Path
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-        for log in logs:
-            log.close()
 
 
 def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,

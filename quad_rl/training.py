@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.graph import NodeLost
 from quad_rl.hover_env import HoverEnv, HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.plots import write_atomically
@@ -25,6 +26,7 @@ ALGOS = ('ppo', 'sac', 'a2c')
 # Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
 STOP = threading.Event()
 GRAPHS = ('in-process', 'composed', 'processes', 'external')
+NODE_LOSS_POLICIES = ('stop', 'wait', 'restart')
 # Per-step series of an evaluated episode (left out of eval.json).
 SERIES = ('distance_m', 'rotor_rpm')
 # One row per finished training episode (episodes.csv): the env metric beside the own reward.
@@ -54,6 +56,17 @@ class TrainConfig:
     reward: dict = field({'mode': 'env'}, 'RewardConfig overrides.')
     disturbance: dict = field({}, "The disturbance node's parameters (config/disturbance.yaml "
                               'form); empty = no disturbance.')
+    on_node_loss: str = field('stop', 'When a simulator, disturbance or reward node goes quiet '
+                              'mid-episode (over the graph): stop (checkpoint, then exit with '
+                              'an error naming the node), wait (cut the episode short and '
+                              'wait node_wait_s for the node to be restarted, then go on from '
+                              'a fresh episode) or restart (as wait, after restarting the '
+                              'node processes the run started itself: graph processes).')
+    node_wait_s: float = field(30.0, 'How long wait/restart wait for a lost node to answer '
+                               'again, s; then training stops as with stop.')
+    step_timeout_s: float = field(1.5, 'A step with no answer for this long, s, means a node '
+                                  'went quiet if one does not answer a probe (or its process '
+                                  'exited, which is seen at once); a normal step takes ~1 ms.')
 
     def validate(self) -> None:
         require(self.algo in ALGOS, 'algo', self.algo, f'one of {", ".join(ALGOS)}')
@@ -62,7 +75,33 @@ class TrainConfig:
             value = getattr(self, name)
             require(isinstance(value, int) and value > 0, name, value, 'an integer > 0')
         require(len(self.eval_seeds) > 0, 'eval_seeds', self.eval_seeds, 'at least one seed')
-        self.configs()
+        require(self.on_node_loss in NODE_LOSS_POLICIES, 'on_node_loss', self.on_node_loss,
+                f'one of {", ".join(NODE_LOSS_POLICIES)}')
+        require(isinstance(self.node_wait_s, (int, float)) and self.node_wait_s >= 0,
+                'node_wait_s', self.node_wait_s, 'a value >= 0')
+        require(isinstance(self.step_timeout_s, (int, float)) and self.step_timeout_s > 0,
+                'step_timeout_s', self.step_timeout_s, 'a value > 0')
+        require(all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                    for s in self.eval_seeds), 'eval_seeds', self.eval_seeds,
+                'a list of integers >= 0')
+        _, sim, _ = self.configs()
+        # Checked here, not when the run starts: a bad value must not leave a run folder.
+        if self.disturbance:
+            from quad_rl.disturbances import build_disturbance, parse_ros_parameters
+            try:
+                build_disturbance(parse_ros_parameters(self.disturbance)[1], sim.ctrl_dt_s)
+            except ConfigError as exc:
+                raise ConfigError(f'disturbance.{exc}') from None
+        if self.hyperparameters:
+            import inspect
+            own = {'self', 'policy', 'env', 'seed', 'device', 'tensorboard_log', 'verbose',
+                   '_init_setup_model'}
+            known = set(inspect.signature(algorithm_class(self.algo).__init__).parameters) - own
+            for key, value in self.hyperparameters.items():
+                if key not in known:
+                    raise ConfigError(f'hyperparameters.{key} is not a known parameter of '
+                                      f'{self.algo.upper()} (given {value!r}): expected one of '
+                                      f'{", ".join(sorted(known))}')
 
     def configs(self) -> tuple[HoverTaskConfig, SimConfig, RewardConfig]:
         return (from_mapping(HoverTaskConfig, self.task, 'task'),
@@ -75,6 +114,8 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
         data = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f'cannot read training config {path}: {exc}'.splitlines()[0]) from None
+    require(isinstance(data, dict), f'training config {path}', data,
+            'a mapping of TrainConfig fields (algo: ppo, ...)')
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return from_mapping(TrainConfig, data)
 
@@ -98,7 +139,9 @@ def make_env_factory(cfg: TrainConfig, index: int, graph: str | None = None, log
             return HoverEnv(task, sim, reward, disturbance=disturbance)
         from quad_rl.nodes.lockstep_env import LockstepHoverEnv
         return LockstepHoverEnv(task, sim, reward, mode=graph, namespace=env_namespace(index),
-                                log_dir=log_dir, disturbance=disturbance)
+                                log_dir=log_dir, disturbance=disturbance,
+                                on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
+                                step_timeout_s=cfg.step_timeout_s)
     return make
 
 
@@ -293,6 +336,10 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
         model.learn(total_timesteps=max(0, cfg.total_timesteps - model.num_timesteps),
                     callback=Progress(), reset_num_timesteps=False, tb_log_name='run')
     except (KeyboardInterrupt, RuntimeError) as exc:
+        if isinstance(exc, NodeLost):  # a node of the graph went quiet (on_node_loss)
+            save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
+            venv.close()
+            raise
         # After a stop request, rclpy (whose signal handler also shuts the graph down) can
         # fail mid-call with a RuntimeError: that is the interrupt too.
         if isinstance(exc, RuntimeError) and not STOP.is_set():

@@ -5,20 +5,26 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
+import signal
 import time
 
 import gymnasium as gym
 import numpy as np
 import rclpy
 from nav_msgs.msg import Odometry
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.duration import Duration
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
-from quad_rl.graph import node_executable, node_processes, params_args, ros_environment
+from quad_rl.bags import episode_end_record
+from quad_rl.graph import (NodeLost, node_executable, node_processes, params_args,
+                           ros_environment, start_node_process)
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.nodes.disturbance import DisturbanceNode, flatten_parameters
 from quad_rl.nodes.conversions import odometry_to_state, parameter, rotor_message, stamp_ns
@@ -30,6 +36,7 @@ from quad_rl.physics import SimConfig
 from quad_rl.reward import RewardConfig
 
 GRAPH_MODES = ('composed', 'processes', 'external')
+NODE_LOSS_POLICIES = ('stop', 'wait', 'restart')
 PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
 
 
@@ -39,17 +46,39 @@ class LockstepHoverEnv(gym.Env):
     (``composed``), as the installed executables (``processes``), or already running
     (``external``, e.g. from a launch file), plus the disturbance node when ``disturbance``
     holds its parameters. For the same seed and actions it returns what HoverEnv returns,
-    step for step."""
+    step for step.
+
+    Node faults: a step (or reset answer) that has not come within ``step_timeout_s`` means a
+    peer went quiet when its process (one this env started) has exited, or when it does not
+    answer a parameter-service probe sent a third of the way in. The env logs one line naming
+    the node and, per ``on_node_loss``: ``stop`` raises :class:`quad_rl.graph.NodeLost`;
+    ``wait`` ends the episode (truncated, ``info['cut_short']`` = the node) and the next
+    ``reset()`` waits up to ``node_wait_s`` for the node to answer again (restarted by
+    someone, with the same namespace and parameters), then starts a fresh episode, or raises
+    NodeLost; ``restart`` does the same after restarting the processes it started itself.
+    Either way the episode is marked 'cut short' in the bag (an end record on ``episode``).
+    With every peer answering, a step that still does not complete is a TimeoutError after
+    ``max(5 s, 3 step_timeout_s)``."""
 
     metadata = {'render_modes': []}
 
     def __init__(self, task: HoverTaskConfig | None = None, sim: SimConfig | None = None,
                  reward: RewardConfig | None = None, mode: str = 'composed',
                  namespace: str = '', context=None, peer_timeout_s: float = 10.0,
-                 step_timeout_s: float = 5.0, log_dir=None, disturbance: dict | None = None):
+                 step_timeout_s: float = 1.5, log_dir=None, disturbance: dict | None = None,
+                 on_node_loss: str = 'stop', node_wait_s: float = 30.0):
         super().__init__()
         if mode not in GRAPH_MODES:
             raise ValueError(f'mode={mode!r} is invalid: expected one of {GRAPH_MODES}')
+        if on_node_loss not in NODE_LOSS_POLICIES:
+            raise ValueError(f'on_node_loss={on_node_loss!r} is invalid: expected one of '
+                             f'{NODE_LOSS_POLICIES}')
+        if not step_timeout_s > 0 or not node_wait_s >= 0:
+            raise ValueError(f'step_timeout_s={step_timeout_s!r}, node_wait_s={node_wait_s!r} '
+                             'are invalid: expected a value > 0 and a value >= 0')
+        self.on_node_loss = on_node_loss
+        self.node_wait_s = node_wait_s
+        self.answer_timeout_s = max(5.0, 3 * step_timeout_s)
         self.sim_cfg = sim or SimConfig()
         self.task = HoverTask(task or HoverTaskConfig(), self.sim_cfg)
         self.reward_cfg = dataclasses.replace(
@@ -70,6 +99,10 @@ class LockstepHoverEnv(gym.Env):
         self.executor = EventsExecutor(context=context)
         self.executor.add_node(self.node)
         self._peers = []
+        # graph 'processes': the live peer processes this env started and watches, and the
+        # command lines that started them (a restart uses the same), by node name
+        self.peer_processes: dict[str, object] = {}
+        self.peer_commands: dict[str, list[str]] = {}
         sim_params = {f.name: getattr(self.sim_cfg, f.name)
                       for f in dataclasses.fields(SimConfig)}
         sim_params['wait_for_disturbance'] = bool(disturbance)
@@ -85,11 +118,25 @@ class LockstepHoverEnv(gym.Env):
                 self._peers.append(peer)
                 self.executor.add_node(peer)
         elif mode == 'processes':
-            commands = [[str(node_executable(name))] + params_args(overrides=params,
-                                                                   namespace=namespace)
-                        for name, params in peers]
-            env = ros_environment(int(context.get_domain_id()))
-            self._stack.enter_context(node_processes(commands, env, log_dir))
+            self.peer_commands = {name: [str(node_executable(name))] + params_args(
+                overrides=params, namespace=namespace) for name, params in peers}
+            self._proc_env = ros_environment(int(context.get_domain_id()))
+            self._log_dir = log_dir
+            self._procs = self._stack.enter_context(node_processes(
+                list(self.peer_commands.values()), self._proc_env, log_dir))
+            self.peer_processes = dict(zip(self.peer_commands, self._procs))
+        # Fully qualified peer names (for the log) and their liveness probes: every rclpy
+        # node serves get_parameters, and a dead one cannot answer.
+        prefix = self.node.get_namespace().rstrip('/')
+        self.peer_names = {name: f'{prefix}/{name}' for name, _ in peers}
+        self._probes = {name: self.node.create_client(GetParameters, f'{fqn}/get_parameters')
+                        for name, fqn in self.peer_names.items()}
+        self._lost: list[str] = []
+        self._lost_at = 0.0
+        self._continue_graph = False
+        self._episode_start_ns: int | None = None
+        self._last_obs = self._last_info = None
+        self._end_records = False
 
         self._state_msg: Odometry | None = None
         self._reward_msgs: dict[int, JointState] = {}
@@ -97,6 +144,7 @@ class LockstepHoverEnv(gym.Env):
         self._waiting: Future | None = None
         self._cmd = rotor_message(np.zeros(4), Odometry().header.stamp)
         self._cmd_pub = self.node.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
+        self._episode_pub = self.node.create_publisher(String, 'episode', LOOP_QOS)
         self._odom_sub = self.node.create_subscription(Odometry, 'odom', self._on_odom,
                                                        LOOP_QOS)
         self._reward_sub = self.node.create_subscription(JointState, 'reward', self._on_reward,
@@ -134,8 +182,16 @@ class LockstepHoverEnv(gym.Env):
             self._spin(Future(), 0.02)
 
     def _spin(self, future: Future, timeout_s: float = 0.1) -> None:
+        # spin_once until done, not spin_until_future_complete: rclpy's EventsExecutor leaks
+        # one Python object per spin_until_future_complete call (the py::cpp_function it adds
+        # as the future's done callback): +35 MB per million steps (bench/bench_soak.py).
+        deadline = time.monotonic() + timeout_s
         try:
-            self.executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+            while not future.done() and self.context.ok():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    break
+                self.executor.spin_once(timeout_sec=remaining)
         except Exception:
             # A signal shuts the context down under the executor, which may then fail in
             # the middle of a callback: that is an interrupt, not an error of the graph.
@@ -158,28 +214,155 @@ class LockstepHoverEnv(gym.Env):
                 and stamp_ns(self._state_msg.header.stamp) in self._reward_msgs):
             self._waiting.set_result(True)
 
-    def _wait(self, future: Future, what: str, resend=None) -> None:
-        """Spin until ``future`` is done; every second without it, call ``resend`` (the
-        simulator steps once per stamp, so a repeated command is harmless)."""
+    def _wait(self, future: Future, what, resend=None, busy_s: float = 0.0) -> None:
+        """Spin until ``future`` is done. A third of ``step_timeout_s`` without it, call
+        ``resend`` (the simulator steps once per stamp, so a repeated command is harmless) and
+        probe the peers; a peer whose process has exited, or that has not answered its probe
+        by ``step_timeout_s`` (plus ``busy_s``, for a peer that may be inside a callback that
+        long), is lost (NodeLost). ``what`` (a string or a function giving one) names what is
+        awaited, for the messages."""
         start = time.monotonic()
-        next_resend = start + 1.0
-        while not future.done():
+        period = self.step_timeout_s / 3
+        next_check = start + period
+        probes, probed_at = None, 0.0
+        try:
+            while not future.done():
+                if not self.context.ok():
+                    raise KeyboardInterrupt
+                now = time.monotonic()
+                if now - start > 0.1:  # never on the fast path of a step
+                    self._check_children(what)
+                if now >= next_check:
+                    next_check = now + period
+                    if resend is not None:
+                        resend()
+                    if probes is None:
+                        probes, probed_at = self._send_probes(self._probes), now
+                if probes is not None:
+                    if all(f.done() for f in probes.values()):
+                        probes = None
+                    elif now - probed_at >= self.step_timeout_s - period + busy_s:
+                        quiet = [name for name, f in probes.items() if not f.done()]
+                        raise self._node_lost(
+                            quiet, f'it did not answer a probe within '
+                            f'{now - probed_at:.1f} s while the env waited '
+                            f'{now - start:.1f} s for {_text(what)}')
+                if now > start + self.answer_timeout_s:
+                    raise TimeoutError(f'{_text(what)} did not arrive within '
+                                       f'{self.answer_timeout_s:g} s, although every peer '
+                                       'answers its probes')
+                self._spin(future, 0.05)
+        finally:
+            if probes is not None:
+                self._drop_probes(probes)
+
+    # -- node faults -----------------------------------------------------------------
+
+    def _send_probes(self, names) -> dict[str, Future]:
+        return {name: self._probes[name].call_async(GetParameters.Request())
+                for name in names}
+
+    def _drop_probes(self, probes: dict[str, Future]) -> None:
+        for name, f in probes.items():
+            if not f.done():
+                self._probes[name].remove_pending_request(f)
+
+    def _node_lost(self, names, detail: str) -> NodeLost:
+        """Remember the lost peers (short names) and return the error naming them."""
+        self._lost = sorted(set(self._lost) | set(names))
+        self._lost_at = time.monotonic()
+        return NodeLost([self.peer_names[n] for n in names], detail)
+
+    def _check_children(self, what) -> None:
+        """NodeLost for processes of this env that have exited."""
+        gone = {name: proc.returncode for name, proc in self.peer_processes.items()
+                if proc.poll() is not None}
+        if gone:
+            for name in gone:
+                del self.peer_processes[name]
+            status = ', '.join(str(s) for s in gone.values())
+            raise self._node_lost(list(gone), f'its process exited (status {status}) while '
+                                  f'the env waited for {_text(what)}')
+
+    def _awaited(self) -> str:
+        """What the step waits for that has not come: the state, or its reward."""
+        msg = self._state_msg
+        if msg is None or stamp_ns(msg.header.stamp) <= self._last_ns:
+            after = f' after t={self._last_ns * 1e-9:.3f} s' if self._last_ns >= 0 else ''
+            return f'the state{after} (odom)'
+        return f'the reward for the state at t={stamp_ns(msg.header.stamp) * 1e-9:.3f} s'
+
+    def _end_episode(self, outcome: str, reason: str) -> None:
+        """Publish the end record of the running episode, so the bag shows its outcome."""
+        if self._episode_start_ns is None:
+            return
+        self._episode_pub.publish(String(data=episode_end_record(
+            self._episode_start_ns, max(self._last_ns, self._episode_start_ns), outcome, reason,
+            self._episode)))
+        self._episode_start_ns = None
+        self._end_records = True
+
+    def _restart_children(self, names) -> None:
+        """on_node_loss=restart: start again (same command) the lost processes this env
+        started, first killing any that still runs."""
+        for name in names:
+            if name not in self.peer_commands:
+                continue  # not ours: someone else restarts it
+            old = self.peer_processes.pop(name, None)
+            if old is not None and old.poll() is None:
+                os.killpg(old.pid, signal.SIGKILL)
+                old.wait()
+            proc = start_node_process(self.peer_commands[name], self._proc_env, self._log_dir,
+                                      append=True)
+            self._procs.append(proc)  # node_processes stops it with the others
+            self.peer_processes[name] = proc
+            self.node.get_logger().info(f'restarted {self.peer_names[name]} (pid {proc.pid})')
+
+    def _await_return(self) -> None:
+        """Wait up to node_wait_s (from the loss) for every lost peer to answer a probe
+        again; NodeLost if one does not."""
+        names, log = list(self._lost), self.node.get_logger()
+        if self.on_node_loss == 'restart':
+            self._restart_children(names)
+            restarted = {n: self.peer_processes[n] for n in names if n in self.peer_processes}
+        else:
+            restarted = {}
+        deadline = self._lost_at + self.node_wait_s
+        pending = set(names)
+        while pending:
             if not self.context.ok():
                 raise KeyboardInterrupt
-            now = time.monotonic()
-            if now > start + self.step_timeout_s:
-                raise TimeoutError(f'{what} did not arrive within {self.step_timeout_s} s: '
-                                   'a node of the graph went quiet')
-            if resend is not None and now > next_resend:
-                resend()
-                next_resend = now + 1.0
-            self._spin(future)
+            for name, proc in restarted.items():
+                if proc.poll() is not None:
+                    self.peer_processes.pop(name, None)
+                    raise NodeLost([self.peer_names[name]], f'restarted, but its process '
+                                   f'exited again (status {proc.returncode})')
+            probes = self._send_probes(sorted(pending))
+            round_end = min(time.monotonic() + 0.5, deadline)
+            while (time.monotonic() < round_end
+                   and not all(f.done() for f in probes.values())):
+                self._spin(Future(), 0.05)
+            pending -= {name for name, f in probes.items() if f.done()}
+            self._drop_probes(probes)
+            if pending and time.monotonic() >= deadline:
+                raise NodeLost([self.peer_names[n] for n in sorted(pending)],
+                               f'it did not come back within node_wait_s={self.node_wait_s:g} '
+                               f's (on_node_loss={self.on_node_loss})')
+        # It answers: give discovery between it and the other peers a moment to settle.
+        settle = time.monotonic() + 0.5
+        while time.monotonic() < settle:
+            self._spin(Future(), 0.05)
+        log.info(f'{", ".join(self.peer_names[n] for n in names)} answers again after '
+                 f'{time.monotonic() - self._lost_at:.1f} s: a new episode starts')
+        if 'simulator' in names:
+            self._continue_graph = True  # its sim time and episode numbers start over
+        self._lost = []
 
     def _next_state(self, resend=None):
         """Wait for the first state newer than the last one and its reward."""
         self._waiting = Future()
         self._check_complete()
-        self._wait(self._waiting, 'the next state and its reward', resend)
+        self._wait(self._waiting, self._awaited, resend)
         msg = self._state_msg
         t = stamp_ns(msg.header.stamp)
         self._last_ns = t
@@ -194,12 +377,17 @@ class LockstepHoverEnv(gym.Env):
         for attempt in range(1, attempts + 1):
             future = client.call_async(SetParameters.Request(parameters=params))
             try:
-                self._wait(future, f'the answer of {client.srv_name}')
+                # A reset callback may wait up to 2 s for its publishers to be matched
+                # (wait_for_known_subscribers), deaf to probes meanwhile.
+                self._wait(future, f'the answer of {client.srv_name}', busy_s=2.0)
                 break
             except TimeoutError:
                 client.remove_pending_request(future)
                 if attempt == attempts:
                     raise
+            except BaseException:
+                client.remove_pending_request(future)
+                raise
         result = future.result().results[0]
         if not result.successful:
             raise RuntimeError(f'{client.srv_name} refused the reset: {result.reason}')
@@ -212,36 +400,95 @@ class LockstepHoverEnv(gym.Env):
         start = self.task.start_position(self.np_random)
         sim_seed = int(self.np_random.integers(2**31))
         self._episode += 1
+        for attempt in range(3):
+            if self._lost:  # on_node_loss wait or restart: the lost node must answer again
+                self._await_return()
+            try:
+                self._check_children('the reset')
+                state = self._reset_graph(start, sim_seed)
+                break
+            except NodeLost as exc:
+                if self._state_msg is not None and self._episode_start_ns is None:
+                    # The episode's first state came, its reward did not.
+                    self._episode_start_ns = stamp_ns(self._state_msg.header.stamp)
+                self._end_episode('cut short', str(exc))
+                if self.on_node_loss == 'stop' or attempt == 2:
+                    self.node.get_logger().error(f'{exc}: stopping')
+                    raise
+                self.node.get_logger().error(
+                    f'{exc}: waiting up to {self.node_wait_s:g} s for it to answer again '
+                    f'(on_node_loss={self.on_node_loss})')
+        self.task.reset()
+        self._steps = 0
+        self._last_obs = self.task.observe(state)
+        self._last_info = self.task.info(state)
+        return self._last_obs, self._last_info
+
+    def _reset_graph(self, start, sim_seed: int):
+        """The reset protocol: reward and disturbance nodes, then the simulator, whose first
+        state (and its reward) starts the episode."""
         wait_for_known_subscribers(self.node, (self._cmd_pub,))
         episode = [parameter('seed', sim_seed), parameter('episode', self._episode)]
+        # The newest sim time seen: a restarted simulator continues past it.
+        seen = max([self._last_ns, 0] + ([stamp_ns(self._state_msg.header.stamp)]
+                                         if self._state_msg is not None else []))
+        self._state_msg = None
+        self._reward_msgs.clear()
+        self._episode_start_ns = None
         self._call_reset(self._reward_reset, episode)
         if self._disturbance_reset is not None:
             self._call_reset(self._disturbance_reset, episode)
-        self._state_msg = None
-        self._call_reset(self._sim_reset, [parameter('seed', sim_seed),
-                                           parameter('position_m', start.tolist())])
+        sim = [parameter('seed', sim_seed), parameter('position_m', start.tolist())]
+        if self._continue_graph:
+            sim += [parameter('after_stamp_ns', seen), parameter('episode_number', self._episode)]
+        self._call_reset(self._sim_reset, sim)
         self._msg, state, _ = self._next_state()
-        self.task.reset()
-        self._steps = 0
-        return self.task.observe(state), self.task.info(state)
+        self._continue_graph = False
+        self._episode_start_ns = self._last_ns
+        return state
 
     def step(self, action):
         if not np.all(np.isfinite(action)):
             raise ValueError(f'action={np.asarray(action).tolist()} is invalid: expected '
                              'finite numbers in [-1, 1]')
+        if self._lost:
+            raise RuntimeError('the episode was cut short (a node went quiet): call reset()')
         cmd = rotor_message(self.task.rotor_speeds_rad_s(action), self._msg.header.stamp,
                             self._cmd)
         self._cmd_pub.publish(cmd)
-        self._msg, state, reward = self._next_state(resend=lambda: self._cmd_pub.publish(cmd))
+        try:
+            self._msg, state, reward = self._next_state(
+                resend=lambda: self._cmd_pub.publish(cmd))
+        except NodeLost as exc:
+            return self._cut_short(exc)
         self._steps += 1
         terminated = self.task.terminated(state)
         truncated = not terminated and self._steps >= self.task.max_steps
         info = self.task.info(state)
         info['env_reward'] = reward['env_reward']
-        return (self.task.observe(state, action), float(reward['reward']), terminated,
-                truncated, info)
+        obs = self.task.observe(state, action)
+        self._last_obs, self._last_info = obs, info
+        return obs, float(reward['reward']), terminated, truncated, info
+
+    def _cut_short(self, exc: NodeLost):
+        """A node went quiet mid-episode: mark the episode cut short, then stop (raise) or
+        end it (truncated, ``info['cut_short']``) so the next reset() waits for the node."""
+        self._end_episode('cut short', str(exc))
+        if self.on_node_loss == 'stop':
+            self.node.get_logger().error(f'{exc}: stopping (on_node_loss=stop)')
+            raise exc
+        self.node.get_logger().error(
+            f'{exc}: episode cut short; the next reset waits up to {self.node_wait_s:g} s for '
+            f'it to answer again (on_node_loss={self.on_node_loss})')
+        info = dict(self._last_info, env_reward=0.0, cut_short=', '.join(exc.nodes))
+        return self._last_obs, 0.0, False, True, info
 
     def close(self):
+        if self.node is not None and self._end_records and self.context.ok():
+            # An end record must reach the recorder before this node goes (Fast DDS acks on
+            # its heartbeat period, so this may take the whole second).
+            self._episode_pub.wait_for_all_acked(Duration(seconds=1.0))
+            self._end_records = False
         for peer in self._peers:
             peer.destroy_node()
         self._peers = []
@@ -252,3 +499,7 @@ class LockstepHoverEnv(gym.Env):
             self.node = None
             if self._own_context:
                 rclpy.try_shutdown(context=self.context)
+
+
+def _text(what) -> str:
+    return what() if callable(what) else what

@@ -2,7 +2,8 @@
 one rosbag2 folder (MCAP) per run, with the episode index; see quad_rl.bags for the format.
 
 Bag time is sim time: the message's ``header.stamp``, or for the unstamped String topics the
-newest stamp seen in that namespace (``episode``: the episode's start stamp). The bag is
+newest stamp seen in that namespace (``episode``: the episode's start stamp, or for an
+end record its last state's). The bag is
 finalized on SIGINT/SIGTERM; chunks are flushed every ``flush_period_s`` and every
 ``chunk_kb``, so after ``kill -9`` everything up to the last flushed chunk reads back (the
 reader reindexes the folder, as ``ros2 bag reindex`` does)."""
@@ -22,9 +23,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from quad_rl.bags import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES, BagError,
-                          BagWriter, default_bag_name, header_stamp_ns, string_data)
+                          BagWriter, default_bag_name, episode_record_stamp_ns,
+                          header_stamp_ns, string_data)
 from quad_rl.config import ConfigError, field, require
-from quad_rl.nodes.params import declare_config
+from quad_rl.nodes.params import declare_config, reject_unknown_parameters
 from quad_rl.nodes.runtime import run_node
 
 MATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -121,6 +123,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
         self.cfg = declare_config(self, RecorderConfig)
+        reject_unknown_parameters(self)
         topics = resolve_topics(self.cfg)
         self._last_stamp: dict[str, int] = {}
         self._subs = []
@@ -169,7 +172,7 @@ class RecorderNode(Node):
                 if stamp > self._last_stamp.get(ns, -1):
                     self._last_stamp[ns] = stamp
             elif rel == 'episode':
-                stamp = int(json.loads(string_data(data))['start_stamp_ns'])
+                stamp = episode_record_stamp_ns(json.loads(string_data(data)))
             else:
                 stamp = self._last_stamp.get(ns, 0)
         except Exception as exc:  # a cut or foreign message: say so, keep recording

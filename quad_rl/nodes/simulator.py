@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 
 import numpy as np
@@ -20,13 +21,17 @@ from std_msgs.msg import String
 from quad_rl.config import ConfigError, episode_seed, field
 from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_message,
                                        rotor_command_from_message, stamp_ns, ticks_to_stamp)
-from quad_rl.nodes.params import declare_config, validating_callback
+from quad_rl.nodes.params import (declare_config, reject_unknown_parameters,
+                                  validating_callback)
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 
 RESET_FIELDS = ('seed', 'episode', 'position_m', 'rpy_rad', 'velocity_mps',
                 'angular_velocity_rad_s')
+# Reset parameters about the graph rather than the start state: for a simulator restarted in
+# a running graph, whose peers only answer states newer than those they saw.
+CONTINUE_FIELDS = ('after_stamp_ns', 'episode_number')
 
 
 @dataclasses.dataclass
@@ -43,7 +48,10 @@ class SimulatorNode(Node):
     * ``reset`` (rcl_interfaces/srv/SetParameters) starts an episode; optional parameters
       ``seed`` and ``episode`` (ints: the start is drawn with seed ``episode_seed(seed,
       episode)``), ``position_m``, ``rpy_rad``, ``velocity_mps``, ``angular_velocity_rad_s``
-      (3 doubles each). A reset takes one control period of sim time, so sim time never runs
+      (3 doubles each); for a simulator restarted in a running graph, ``after_stamp_ns``
+      (int: sim time continues past it, as the peers expect newer states) and
+      ``episode_number`` (int: this episode's number in the ``episode`` record, later ones
+      count on from it). A reset takes one control period of sim time, so sim time never runs
       backwards and every state has its own stamp. The initial state is published on ``odom``,
       after ``episode`` (std_msgs/String, LOOP_QOS): JSON ``{"episode": resets before this
       one, "seed": the drawn seed or null, "start_stamp_ns": the initial state's stamp,
@@ -56,6 +64,7 @@ class SimulatorNode(Node):
         super().__init__('simulator', **kwargs)
         self.cfg = declare_config(self, SimConfig)
         self.node_cfg = declare_config(self, SimulatorNodeConfig)
+        reject_unknown_parameters(self)
         self._pending_cfg: SimConfig | None = None
         self.add_on_set_parameters_callback(validating_callback(self, SimConfig,
                                                                 lambda: self.cfg))
@@ -99,12 +108,22 @@ class SimulatorNode(Node):
     def _on_reset(self, request, response):
         result = SetParametersResult(successful=True)
         response.results = [result]
-        kwargs = {}
+        kwargs, graph = {}, {}
         for param in request.parameters:
+            if param.name in CONTINUE_FIELDS:
+                value = parameter_value(param)
+                if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                    result.successful = False
+                    result.reason = (f'reset parameter {param.name}={value!r} is invalid: '
+                                     'expected an integer >= 0')
+                    self.get_logger().error(result.reason)
+                    return response
+                graph[param.name] = value
+                continue
             if param.name not in RESET_FIELDS:
                 result.successful = False
                 result.reason = (f'reset parameter {param.name!r} is unknown: expected one of '
-                                 f'{", ".join(RESET_FIELDS)}')
+                                 f'{", ".join(RESET_FIELDS + CONTINUE_FIELDS)}')
                 self.get_logger().error(result.reason)
                 return response
             kwargs[param.name] = parameter_value(param)
@@ -121,6 +140,10 @@ class SimulatorNode(Node):
             result.reason = str(exc)
             self.get_logger().error(f'reset rejected: {exc}')
             return response
+        if 'after_stamp_ns' in graph:  # the first tick at or after it, then one period on
+            self._tick = max(self._tick, -(-graph['after_stamp_ns'] * self.cfg.pyb_freq_hz
+                                           // 1_000_000_000))
+        self._resets = graph.get('episode_number', self._resets)
         self._tick += self.cfg.substeps
         self._episode_started = True
         self._command = None
@@ -144,19 +167,33 @@ class SimulatorNode(Node):
             return
         if t != now:
             kind = 'stale' if t < now else 'early'
-            self.get_logger().warning(f'{kind} rotor_cmd for t={t * 1e-9:.6f} s at '
-                                      f't={now * 1e-9:.6f} s: ignored')
+            self.get_logger().warning(f'{kind} rotor_cmd: header.stamp={t * 1e-9:.9f} s, but '
+                                      f'the current state is at t={now * 1e-9:.9f} s: ignored')
             return
         try:
-            self._command = rotor_command_from_message(msg)
-            self.sim.check_command(self._command)
+            command = rotor_command_from_message(msg)
+            self.sim.check_command(command)
         except ValueError as exc:
-            self.get_logger().error(f'{exc}: command rejected')
+            self.get_logger().error(f'rotor_cmd for t={t * 1e-9:.6f} s rejected: {exc}')
             return
+        # Only a valid command is kept: one waiting for its disturbance must not be replaced
+        # by a rejected one, which would then be stepped.
+        self._command = command
         self._try_step()
 
     def _on_disturbance(self, store: dict, msg) -> None:
         t = stamp_ns(msg.header.stamp)
+        if isinstance(msg, WrenchStamped):
+            f, tq = msg.wrench.force, msg.wrench.torque
+            values = {'wrench.force': [f.x, f.y, f.z], 'wrench.torque': [tq.x, tq.y, tq.z]}
+        else:
+            values = {'vector': [msg.vector.x, msg.vector.y, msg.vector.z]}
+        for name, xyz in values.items():
+            if not all(math.isfinite(v) for v in xyz):
+                topic = 'wrench' if isinstance(msg, WrenchStamped) else 'wind'
+                self.get_logger().error(f'disturbance/{topic} for t={t * 1e-9:.6f} s rejected: '
+                                        f'{name}={xyz} is invalid: expected finite numbers')
+                return
         if t >= stamp_ns(self._stamp()):
             store[t] = msg
             self._try_step()

@@ -1,0 +1,291 @@
+"""Node faults over real processes: a simulator, disturbance or reward node killed mid-episode
+is named within 2 s; then the env waits for it and goes on from a fresh episode once it is
+back, or stops cleanly; the bag marks the episode cut short."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quad_rl.bags import Bag, EpisodeIndex, episode_end_record, recording, typestore
+from quad_rl.graph import NodeLost, node_executable, node_processes, params_args
+from quad_rl.hover_env import HoverTaskConfig
+
+TASK = HoverTaskConfig(episode_s=2.0)
+DISTURBANCE = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.01] * 3}}
+NODES = ('simulator', 'disturbance', 'reward')
+
+
+def string_cdr(text: str) -> bytes:
+    store = typestore()
+    return store.serialize_cdr(store.types['std_msgs/msg/String'](data=text),
+                               'std_msgs/msg/String')
+
+
+def test_an_end_record_marks_its_episode_cut_short():
+    index = EpisodeIndex()
+
+    def start(episode, t):
+        index.observe('/q/episode', t, string_cdr(json.dumps(
+            {'episode': episode, 'seed': 1, 'start_stamp_ns': t, 'position_m': [0, 0, 1]})))
+    start(0, 100)
+    for t in (100, 200, 300):  # the last state got its command: the simulator died
+        index.observe('/q/odom', t, b'')
+        index.observe('/q/rotor_cmd', t, b'')
+    index.observe('/q/episode', 300, string_cdr(episode_end_record(
+        100, 300, 'cut short', '/q/simulator went quiet: its process exited')))
+    start(1, 400)
+    for t in (400, 500):
+        index.observe('/q/odom', t, b'')
+    index.observe('/q/rotor_cmd', 400, b'')
+    entries = index.entries()
+    assert [(e['episode'], e['states'], e['outcome']) for e in entries] == [
+        (0, 3, 'cut short'), (1, 2, 'ended')]
+    assert entries[0]['reason'].startswith('/q/simulator went quiet')
+    assert 'reason' not in entries[1]
+
+
+def small_actions(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    while True:
+        yield rng.uniform(-0.05, 0.05, 4)
+
+
+def step_until_done(env, actions, limit: int = 30):
+    """Step until the episode ends; (steps taken, last info, truncated)."""
+    for k in range(1, limit + 1):
+        _, _, terminated, truncated, info = env.step(next(actions))
+        if terminated or truncated:
+            return k, info, truncated
+    return limit, info, False
+
+
+def quiet_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if 'went quiet' in line]
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', NODES)
+def test_a_killed_node_is_named_within_2s_and_the_env_goes_on_once_it_is_back(
+        ros_env, ros_namespace, tmp_path, capfd, name):
+    from quad_rl.graph import start_node_process
+    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    actions = small_actions()
+    fqn = f'{ros_namespace}/{name}'
+    hand = None
+    with recording([ros_namespace], tmp_path / 'bags', name='run', env=ros_env,
+                   log_dir=tmp_path / 'logs') as bag:
+        env = LockstepHoverEnv(TASK, mode='processes', namespace=ros_namespace,
+                               log_dir=tmp_path / 'logs', disturbance=DISTURBANCE,
+                               on_node_loss='wait', node_wait_s=20.0)
+        try:
+            env.reset(seed=1)
+            for _ in range(10):
+                env.step(next(actions))
+            os.kill(env.peer_processes[name].pid, signal.SIGKILL)
+            killed = time.monotonic()
+            steps, info, truncated = step_until_done(env, actions)
+            detected_s = time.monotonic() - killed
+            # The disturbance node answered the last state before it died: one more step.
+            assert truncated and info['cut_short'] == fqn and steps <= 2
+            assert detected_s < 2.0
+            # Restarted by hand with the same namespace and parameters.
+            hand = start_node_process(env.peer_commands[name], ros_env, tmp_path / 'logs',
+                                      append=True)
+            env.reset()
+            steps, _, truncated = step_until_done(env, actions, limit=20)
+            assert steps == 20  # a fresh episode runs in lockstep again
+        finally:
+            env.close()
+            if hand is not None:
+                stop(hand)
+    quiet = quiet_lines(capfd.readouterr().err)
+    with capfd.disabled():
+        print(f'\n{name}: killed -> named in {detected_s:.3f} s')
+    assert len(quiet) == 1 and fqn in quiet[0], quiet
+    with Bag(bag) as b:
+        episodes = b.episodes()
+    assert [(e['episode'], e['outcome']) for e in episodes] == [(0, 'cut short'), (1, 'ended')]
+    assert fqn in episodes[0]['reason'] and episodes[0]['states'] in (11, 12)
+    # Sim time runs on across the restart, so the bag's episodes do not overlap.
+    assert episodes[1]['start_ns'] > episodes[0]['end_ns'] and episodes[1]['states'] == 21
+
+
+@pytest.mark.slow
+def test_on_node_loss_restart_restarts_the_process_the_env_started(ros_env, ros_namespace,
+                                                                   tmp_path, capfd):
+    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    actions = small_actions(1)
+    env = LockstepHoverEnv(TASK, mode='processes', namespace=ros_namespace,
+                           log_dir=tmp_path / 'logs', on_node_loss='restart', node_wait_s=20.0)
+    try:
+        env.reset(seed=2)
+        for _ in range(5):
+            env.step(next(actions))
+        old = env.peer_processes['simulator']
+        os.kill(old.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        _, info, truncated = step_until_done(env, actions)
+        detected_s = time.monotonic() - killed
+        assert truncated and info['cut_short'] == f'{ros_namespace}/simulator'
+        env.reset()
+        new = env.peer_processes['simulator']
+        assert new.pid != old.pid and new.poll() is None
+        steps, _, _ = step_until_done(env, actions, limit=20)
+        assert steps == 20
+    finally:
+        env.close()
+    assert 'restarted' in capfd.readouterr().err
+    with capfd.disabled():
+        print(f'\nsimulator (restart): killed -> named in {detected_s:.3f} s')
+    assert detected_s < 2.0
+    assert new.poll() is not None  # stopped with the env
+
+
+@pytest.mark.slow
+def test_a_node_the_env_did_not_start_is_found_quiet_by_its_probe(ros_env, ros_namespace,
+                                                                  tmp_path):
+    # Graph 'external': no process to poll, so only the parameter-service probe can tell.
+    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    commands = [[str(node_executable(name))] + params_args(namespace=ros_namespace)
+                for name in ('simulator', 'reward')]
+    with node_processes(commands, ros_env, tmp_path / 'logs') as (sim, reward):
+        env = LockstepHoverEnv(TASK, mode='external', namespace=ros_namespace,
+                               peer_timeout_s=20.0)
+        try:
+            env.reset(seed=3)
+            actions = small_actions(2)
+            for _ in range(5):
+                env.step(next(actions))
+            os.kill(reward.pid, signal.SIGKILL)
+            killed = time.monotonic()
+            with pytest.raises(NodeLost) as err:
+                step_until_done(env, actions)
+            detected_s = time.monotonic() - killed
+        finally:
+            env.close()
+        assert sim.poll() is None
+    print(f'\nreward (external, probe): killed -> named in {detected_s:.3f} s')
+    assert err.value.nodes == [f'{ros_namespace}/reward'] and 'probe' in str(err.value)
+    assert detected_s < 2.0
+
+
+@pytest.mark.slow
+def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
+    from stable_baselines3 import PPO
+    # Small actions: episodes that run to the time limit, so the kill lands mid-episode.
+    config = tmp_path / 'train.yaml'
+    config.write_text('algo: ppo\nnormalize: false\ntask: {action_scale: 0.005}\n'
+                      'hyperparameters: {n_steps: 256, batch_size: 64}\n')
+    cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
+           'processes', '--n-envs', '1', '--steps', '100000', '--out', str(tmp_path)]
+    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)
+        if proc.poll() is not None:
+            pytest.fail(f'training ended before the kill: {proc.communicate()[1]}')
+        children = _descendants(proc.pid)
+        sims = [pid for pid in children if '/lib/quad_rl/simulator\0' in _cmdline(pid)]
+        assert len(sims) == 1, [_cmdline(p) for p in children]
+        os.kill(sims[0], signal.SIGKILL)
+        killed = time.monotonic()
+        _, err = proc.communicate(timeout=60)
+        exit_s = time.monotonic() - killed
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    errors = [line for line in err.splitlines() if 'error:' in line]
+    print(f'\nquad-rl train: simulator killed -> exit {proc.returncode} in {exit_s:.1f} s: '
+          f'{errors}')
+    assert proc.returncode == 3, err
+    assert len(errors) == 1 and '/quad_0/simulator went quiet' in errors[0], err
+    assert len(quiet_lines(err)) == 2  # the env's log line and the error line
+    checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
+    assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
+    assert not [pid for pid in children if _alive(pid)]
+    with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
+        last = bag.episodes()[-1]
+    if 'reset' in errors[0]:  # killed between episodes: the last one had ended
+        assert last['outcome'] == 'ended'
+    else:
+        assert last['outcome'] == 'cut short' and '/quad_0/simulator' in last['reason']
+
+
+def _descendants(pid: int) -> list[int]:
+    out = subprocess.run(['ps', '-o', 'pid=', '--ppid', str(pid)], capture_output=True,
+                         text=True).stdout.split()
+    return [int(p) for p in out] + [d for p in out for d in _descendants(int(p))]
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f'/proc/{pid}/cmdline').read_text()
+    except OSError:
+        return ''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f'/proc/{pid}/stat')
+    state = stat.read_text().split()[2] if stat.exists() else 'X'
+    return state not in ('Z', 'X')
+
+
+@pytest.mark.slow
+def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path):
+    config = tmp_path / 'train.yaml'
+    config.write_text('algo: ppo\nnormalize: false\non_node_loss: restart\n'
+                      'task: {action_scale: 0.005, episode_s: 2.0}\neval_seeds: [10000]\n'
+                      'hyperparameters: {n_steps: 256, batch_size: 64}\n')
+    cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
+           'processes', '--n-envs', '1', '--steps', '1024', '--out', str(tmp_path)]
+    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(0.5)
+        sims = [pid for pid in _descendants(proc.pid)
+                if '/lib/quad_rl/simulator\0' in _cmdline(pid)]
+        assert len(sims) == 1 and proc.poll() is None
+        os.kill(sims[0], signal.SIGKILL)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, err
+    assert len(quiet_lines(err)) == 1 and 'restarted /quad_0/simulator' in err
+    run = next(tmp_path.glob('hover__*'))
+    assert json.loads((run / 'eval.json').read_text())['train_steps'] == 1024
+    with Bag(next(run.glob('bags/*'))) as bag:
+        episodes = bag.episodes()
+    cut = [e for e in episodes if e['outcome'] == 'cut short']
+    assert len(cut) == 1 and '/quad_0/simulator' in cut[0]['reason']
+    assert cut[0] is not episodes[-1]  # fresh episodes followed, on sim time that runs on
+    starts = [e['start_ns'] for e in episodes]
+    assert starts == sorted(starts) and len({e['episode'] for e in episodes}) == len(episodes)
