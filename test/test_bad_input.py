@@ -393,6 +393,7 @@ class SimulatorUnderTest(NodeProcess):
         super().__init__('simulator', {'wait_for_disturbance': True}, domain, log_dir)
         n = self.node
         self.states: list[Odometry] = []
+        self.answers = self.states  # what a bad message must not add to (check_bad_message)
         odom = n.create_subscription(Odometry, 'odom', self.states.append, LOOP_QOS)
         self.cmd_pub = n.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
         self.wrench_pub = n.create_publisher(WrenchStamped, 'disturbance/wrench', LOOP_QOS)
@@ -526,15 +527,21 @@ def sim(domain, tmp_path_factory):
     sim.close()
 
 
+def check_bad_message(node, prepare, send) -> None:
+    """One bad message: one log line naming what ``send`` says, no answer, and the node
+    still answers a good one afterwards."""
+    context = prepare(node) if prepare else None
+    before, count = len(node.log_lines()), len(node.answers)
+    expected = send(node, context)
+    assert_one_line_naming(node.one_new_line(before), expected)
+    assert len(node.answers) == count
+    node.good_step()
+
+
 class TestSimulatorMessages:
     @pytest.mark.parametrize('prepare, send', cases(SIMULATOR_MESSAGES))
     def test_is_one_line_no_step_and_the_simulator_keeps_stepping(self, sim, prepare, send):
-        context = prepare(sim) if prepare else None
-        before, count = len(sim.log_lines()), len(sim.states)
-        expected = send(sim, context)
-        assert_one_line_naming(sim.one_new_line(before), expected)
-        assert len(sim.states) == count  # no state for it
-        sim.good_step()
+        check_bad_message(sim, prepare, send)
 
 
 class RewardUnderTest(NodeProcess):
@@ -543,9 +550,9 @@ class RewardUnderTest(NodeProcess):
     def __init__(self, domain, log_dir):
         super().__init__('reward', {'mode': 'frozen'}, domain, log_dir)
         n = self.node
-        self.rewards: list[JointState] = []
+        self.answers: list[JointState] = []
         self.odom_pub = n.create_publisher(Odometry, 'odom', LOOP_QOS)
-        rewards = n.create_subscription(JointState, 'reward', self.rewards.append, LOOP_QOS)
+        rewards = n.create_subscription(JointState, 'reward', self.answers.append, LOOP_QOS)
         self.reset_client = n.create_client(SetParameters, 'reward/reset')
         self.connect(lambda: self.odom_pub.get_subscription_count() > 0
                      and rewards.get_publisher_count() > 0
@@ -565,12 +572,12 @@ class RewardUnderTest(NodeProcess):
 
     def good_step(self) -> None:
         self.tick += TICKS
-        count = len(self.rewards)
+        count = len(self.answers)
         self.odom(self.tick, position=(0.1, 0.0, 0.9))
-        assert self.spin_until(lambda: len(self.rewards) > count), 'a good state got no reward'
-        assert stamp_ns(self.rewards[-1].header.stamp) == stamp_ns(
+        assert self.spin_until(lambda: len(self.answers) > count), 'a good state got no reward'
+        assert stamp_ns(self.answers[-1].header.stamp) == stamp_ns(
             ticks_to_stamp(self.tick, PYB_HZ))
-        assert all(math.isfinite(v) for v in self.rewards[-1].position)
+        assert all(math.isfinite(v) for v in self.answers[-1].position)
 
 
 def _observer_reset_first(node):
@@ -626,13 +633,7 @@ def reward(domain, tmp_path_factory):
 class TestRewardMessages:
     @pytest.mark.parametrize('prepare, send', cases(REWARD_MESSAGES))
     def test_is_one_line_no_reward_and_the_node_goes_on(self, reward, prepare, send):
-        context = prepare(reward) if prepare else None
-        before, count = len(reward.log_lines()), len(reward.rewards)
-        expected = send(reward, context)
-        line = reward.one_new_line(before)
-        assert_one_line_naming(line, expected)
-        assert len(reward.rewards) == count
-        reward.good_step()
+        check_bad_message(reward, prepare, send)
 
 
 class DisturbanceUnderTest(RewardUnderTest):
@@ -642,11 +643,11 @@ class DisturbanceUnderTest(RewardUnderTest):
     def __init__(self, domain, log_dir):
         NodeProcess.__init__(self, 'disturbance', {}, domain, log_dir)
         n = self.node
-        self.replies: list = []
+        self.answers: list = []
         self.odom_pub = n.create_publisher(Odometry, 'odom', LOOP_QOS)
-        wrench = n.create_subscription(WrenchStamped, 'disturbance/wrench', self.replies.append,
+        wrench = n.create_subscription(WrenchStamped, 'disturbance/wrench', self.answers.append,
                                        LOOP_QOS)
-        wind = n.create_subscription(Vector3Stamped, 'disturbance/wind', self.replies.append,
+        wind = n.create_subscription(Vector3Stamped, 'disturbance/wind', self.answers.append,
                                      LOOP_QOS)
         self.reset_client = n.create_client(SetParameters, 'disturbance/reset')
         self.connect(lambda: self.odom_pub.get_subscription_count() > 0
@@ -658,13 +659,13 @@ class DisturbanceUnderTest(RewardUnderTest):
 
     def good_step(self) -> None:
         self.tick += TICKS
-        count = len(self.replies)
+        count = len(self.answers)
         self.odom(self.tick, linear=(0.3, 0.0, 0.0))
-        assert self.spin_until(lambda: len(self.replies) >= count + 2), 'no disturbance for it'
+        assert self.spin_until(lambda: len(self.answers) >= count + 2), 'no disturbance for it'
         stamp = stamp_ns(ticks_to_stamp(self.tick, PYB_HZ))
-        assert [stamp_ns(m.header.stamp) for m in self.replies[count:]] == [stamp, stamp]
-        wrench = next(m for m in self.replies[count:] if isinstance(m, WrenchStamped))
-        wind = next(m for m in self.replies[count:] if isinstance(m, Vector3Stamped))
+        assert [stamp_ns(m.header.stamp) for m in self.answers[count:]] == [stamp, stamp]
+        wrench = next(m for m in self.answers[count:] if isinstance(m, WrenchStamped))
+        wind = next(m for m in self.answers[count:] if isinstance(m, Vector3Stamped))
         assert all(math.isfinite(v) for v in (wrench.wrench.force.x, wind.vector.x,
                                               wind.vector.y, wind.vector.z))
 
@@ -685,10 +686,4 @@ def disturbance(domain, tmp_path_factory):
 class TestDisturbanceMessages:
     @pytest.mark.parametrize('prepare, send', cases(DISTURBANCE_MESSAGES))
     def test_is_one_line_no_answer_and_the_node_goes_on(self, disturbance, prepare, send):
-        context = prepare(disturbance) if prepare else None
-        before, count = len(disturbance.log_lines()), len(disturbance.replies)
-        expected = send(disturbance, context)
-        line = disturbance.one_new_line(before)
-        assert_one_line_naming(line, expected)
-        assert len(disturbance.replies) == count
-        disturbance.good_step()
+        check_bad_message(disturbance, prepare, send)

@@ -9,13 +9,13 @@ import os
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from quad_rl.bags import Bag, EpisodeIndex, episode_end_record, recording, typestore
 from quad_rl.graph import NodeLost, node_executable, node_processes, params_args
+from process_tree import alive, cmdline, descendants, start_training
 from quad_rl.hover_env import HoverTaskConfig
 
 TASK = HoverTaskConfig(episode_s=2.0)
@@ -196,18 +196,11 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
            'processes', '--n-envs', '1', '--steps', '100000', '--out', str(tmp_path)]
-    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = start_training(cmd, ros_env, tmp_path, settle_s=1.0)
     try:
-        deadline = time.monotonic() + 60
-        while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(1.0)
-        if proc.poll() is not None:
-            pytest.fail(f'training ended before the kill: {proc.communicate()[1]}')
-        children = _descendants(proc.pid)
-        sims = [pid for pid in children if '/lib/quad_rl/simulator\0' in _cmdline(pid)]
-        assert len(sims) == 1, [_cmdline(p) for p in children]
+        children = descendants(proc.pid)
+        sims = [pid for pid in children if '/lib/quad_rl/simulator\0' in cmdline(pid)]
+        assert len(sims) == 1, [cmdline(p) for p in children]
         os.kill(sims[0], signal.SIGKILL)
         killed = time.monotonic()
         _, err = proc.communicate(timeout=60)
@@ -223,36 +216,13 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
     assert len(quiet_lines(err)) == 2  # the env's log line and the error line
     checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
-    assert not [pid for pid in children if _alive(pid)]
+    assert not [pid for pid in children if alive(pid)]
     with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
         last = bag.episodes()[-1]
     if 'reset' in errors[0]:  # killed between episodes: the last one had ended
         assert last['outcome'] == 'ended'
     else:
         assert last['outcome'] == 'cut short' and '/quad_0/simulator' in last['reason']
-
-
-def _descendants(pid: int) -> list[int]:
-    out = subprocess.run(['ps', '-o', 'pid=', '--ppid', str(pid)], capture_output=True,
-                         text=True).stdout.split()
-    return [int(p) for p in out] + [d for p in out for d in _descendants(int(p))]
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f'/proc/{pid}/cmdline').read_text()
-    except OSError:
-        return ''
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    stat = Path(f'/proc/{pid}/stat')
-    state = stat.read_text().split()[2] if stat.exists() else 'X'
-    return state not in ('Z', 'X')
 
 
 @pytest.mark.slow
@@ -263,15 +233,10 @@ def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path)
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
            'processes', '--n-envs', '1', '--steps', '1024', '--out', str(tmp_path)]
-    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = start_training(cmd, ros_env, tmp_path, settle_s=0.5)
     try:
-        deadline = time.monotonic() + 60
-        while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(0.5)
-        sims = [pid for pid in _descendants(proc.pid)
-                if '/lib/quad_rl/simulator\0' in _cmdline(pid)]
+        sims = [pid for pid in descendants(proc.pid)
+                if '/lib/quad_rl/simulator\0' in cmdline(pid)]
         assert len(sims) == 1 and proc.poll() is None
         os.kill(sims[0], signal.SIGKILL)
         out, err = proc.communicate(timeout=90)

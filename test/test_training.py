@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import time
 import uuid
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import numpy as np
 import pytest
 
 from quad_rl.graph import node_executable, share_dir
+from process_tree import alive, descendants, environ, script_name, start_training
 from quad_rl.training import TrainConfig, load_train_config, train
 
 SHORT = {'task': {'episode_s': 2.0}, 'eval_seeds': [10000, 10001],
@@ -86,21 +86,13 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     mark = uuid.uuid4().hex
     env = dict(ros_env, QUAD_RL_TEST_RUN=mark)
     env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE')
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = start_training(cmd, env, tmp_path, settle_s=2.0)
     try:
-        deadline = time.monotonic() + 60
-        # SB3 makes the TensorBoard run folder when learning starts.
-        while not list(tmp_path.glob('*/tb/run_*')) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(2.0)
-        if proc.poll() is not None:
-            pytest.fail(f'training ended before the signal: {proc.communicate()[1]}')
-        children = {pid: _script_name(pid) for pid in _descendants(proc.pid)}
+        children = {pid: script_name(pid) for pid in descendants(proc.pid)}
         assert sorted(children.values()) == ['recorder', 'reward', 'reward', 'simulator',
                                              'simulator'], children
         for pid in children:
-            started = _environ(pid)
+            started = environ(pid)
             assert started['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
             assert started['ROS_DOMAIN_ID'] == ros_env['ROS_DOMAIN_ID']
         proc.send_signal(sig)
@@ -111,7 +103,7 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     assert proc.returncode == 130, err
     checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
-    assert not [pid for pid in children if _alive(pid)]
+    assert not [pid for pid in children if alive(pid)]
     assert _marked(mark) == []  # no process of the run left anywhere
     # The recorder started with the run and was finalized on the way out.
     from quad_rl.bags import Bag
@@ -122,44 +114,17 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
         assert next(iter(bag.messages(['/quad_1/reward'])), None) is not None
 
 
-def _descendants(pid: int) -> list[int]:
-    out = subprocess.run(['ps', '-o', 'pid=', '--ppid', str(pid)], capture_output=True,
-                         text=True).stdout.split()
-    return [int(p) for p in out] + [d for p in out for d in _descendants(int(p))]
-
-
-def _environ(pid: int) -> dict[str, str]:
-    raw = Path(f'/proc/{pid}/environ').read_bytes().decode(errors='replace')
-    return dict(item.split('=', 1) for item in raw.split('\0') if '=' in item)
-
-
-def _script_name(pid: int) -> str:
-    """The node executable a process runs (a console script: python <script>)."""
-    argv = [a.decode() for a in Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0') if a]
-    return next((Path(a).name for a in argv if '/lib/quad_rl/' in a), Path(argv[0]).name)
-
-
 def _marked(mark: str) -> list[int]:
     """Live processes whose environment carries QUAD_RL_TEST_RUN=mark."""
     found = []
     for path in Path('/proc').glob('[0-9]*'):
         try:
-            if (_environ(int(path.name)).get('QUAD_RL_TEST_RUN') == mark
-                    and _alive(int(path.name))):
+            if (environ(int(path.name)).get('QUAD_RL_TEST_RUN') == mark
+                    and alive(int(path.name))):
                 found.append(int(path.name))
         except (OSError, ValueError):
             continue
     return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    state = Path(f'/proc/{pid}/stat').read_text().split()[2] if Path(
-        f'/proc/{pid}/stat').exists() else 'X'
-    return state not in ('Z', 'X')
 
 
 @pytest.mark.slow
