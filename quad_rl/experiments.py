@@ -293,7 +293,7 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
 
     running: list[tuple[subprocess.Popen, Run, int]] = []
     old = {s: signal.signal(s, ask_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    failed, bar = [], tqdm(total=len(pending), unit='run', disable=not progress)
+    failed, bar = [], tqdm(total=len(pending), unit='run', disable=not (progress and pending))
     try:
         queue = list(pending)
         while queue or running:
