@@ -143,6 +143,8 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
     from quad_rl.nodes.trajectory import TrajectoryRecorder
 
     env = apply_ros_environment(domain_id)
+    # The observer below must get every state from the first: the simulator waits for it.
+    sim_params = {'odom_subscribers': 2, **sim_params}
     expected = ctrl_params.get('episodes', 1) * (ctrl_params.get('episode_steps', 240) + 1)
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -258,6 +258,8 @@ NODE_PARAMETERS = [
     ('simulator-params-file-unknown', 'simulator',
      {'simulator': {'ros__parameters': {'drag': True, 'gound_effect': False}}},
      ['simulator.gound_effect', 'False']),
+    ('simulator-negative-subscribers', 'simulator', ['-p', 'odom_subscribers:=-1'],
+     ['odom_subscribers', '-1']),
     ('reward-mode', 'reward', ['-p', 'mode:=best'], ['mode', "'best'"]),
     ('reward-inf-gain', 'reward', ['-p', 'kp:=[1.0, 2.0, 1.0, 1.0, .inf]'], ['kp', 'inf']),
     ('disturbance-unknown-model', 'disturbance', ['-p', 'models:=[hurricane]'],

@@ -18,13 +18,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from quad_rl.config import ConfigError, episode_seed, field
+from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_message,
                                        rotor_command_from_message, stamp_ns, ticks_to_stamp)
 from quad_rl.nodes.params import (declare_config, reject_unknown_parameters,
                                   validating_callback)
 from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
+from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers, wait_until
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 
 RESET_FIELDS = ('seed', 'episode', 'position_m', 'rpy_rad', 'velocity_mps',
@@ -40,6 +40,13 @@ class SimulatorNodeConfig:
 
     wait_for_disturbance: bool = field(False, 'Step only once disturbance/wrench and '
                                        'disturbance/wind stamped for the step have arrived.')
+    odom_subscribers: int = field(0, 'At an episode start, wait (up to 2 s) until odom has '
+                                  'this many matched subscribers, e.g. 2: the controller and '
+                                  'an observer whose discovery of us may finish first.')
+
+    def validate(self) -> None:
+        require(isinstance(self.odom_subscribers, int) and self.odom_subscribers >= 0,
+                'odom_subscribers', self.odom_subscribers, 'an integer >= 0')
 
 
 class SimulatorNode(Node):
@@ -149,6 +156,8 @@ class SimulatorNode(Node):
         self._command = None
         now = stamp_ns(self._stamp())
         self._prune(now)
+        wait_until(lambda: self._odom_pub.get_subscription_count()
+                   >= self.node_cfg.odom_subscribers, 2.0)
         wait_for_known_subscribers(self, (self._odom_pub, self._rotor_pub, self._episode_pub))
         self._episode_pub.publish(String(data=json.dumps({
             'episode': self._resets, 'seed': kwargs.get('seed'), 'start_stamp_ns': now,
