@@ -483,7 +483,7 @@ def _figure(rows: int, cols: int):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows), squeeze=False,
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, max(3.6, 2.6 * rows)), squeeze=False,
                              constrained_layout=True)
     return plt, fig, axes
 
