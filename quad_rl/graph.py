@@ -14,6 +14,10 @@ from pathlib import Path
 PACKAGE = 'quad_rl'
 
 
+# What a lockstep env does when a peer node is lost (TrainConfig.on_node_loss).
+NODE_LOSS_POLICIES = ('stop', 'wait', 'restart')
+
+
 class NodeLost(RuntimeError):
     """A peer node of a lockstep graph went quiet (its process exited, or it stopped
     answering): ``nodes`` are the fully qualified names, e.g. ``['/quad_0/simulator']``."""

@@ -16,7 +16,7 @@ import numpy as np
 import yaml
 
 from quad_rl.config import ConfigError, field, from_mapping, require
-from quad_rl.graph import NodeLost
+from quad_rl.graph import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.hover_env import HoverEnv, HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.plots import write_atomically
@@ -26,7 +26,6 @@ ALGOS = ('ppo', 'sac', 'a2c')
 # Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
 STOP = threading.Event()
 GRAPHS = ('in-process', 'composed', 'processes', 'external')
-NODE_LOSS_POLICIES = ('stop', 'wait', 'restart')
 # Per-step series of an evaluated episode (left out of eval.json).
 SERIES = ('distance_m', 'rotor_rpm')
 # One row per finished training episode (episodes.csv): the env metric beside the own reward.

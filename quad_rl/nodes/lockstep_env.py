@@ -23,8 +23,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.bags import episode_end_record
-from quad_rl.graph import (NodeLost, node_executable, node_processes, params_args,
-                           ros_environment, start_node_process)
+from quad_rl.graph import (NODE_LOSS_POLICIES, NodeLost, node_executable, node_processes,
+                           params_args, ros_environment, start_node_process)
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.nodes.disturbance import DisturbanceNode, flatten_parameters
 from quad_rl.nodes.conversions import odometry_to_state, parameter, rotor_message, stamp_ns
@@ -36,7 +36,6 @@ from quad_rl.physics import SimConfig
 from quad_rl.reward import RewardConfig
 
 GRAPH_MODES = ('composed', 'processes', 'external')
-NODE_LOSS_POLICIES = ('stop', 'wait', 'restart')
 PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
 
 
