@@ -76,6 +76,25 @@ def invalid_odometry_field(msg: Odometry) -> tuple[str, list[float]] | None:
     return None
 
 
+def screen_odometry(logger, msg: Odometry, last_ns: int, consequence: str) -> tuple[int, bool]:
+    """The stamp of ``msg`` and whether an observer of the state (reward, disturbance) may use
+    it: a state not newer than ``last_ns`` is stale, from an earlier step or episode (sim time
+    never runs backwards; a warning), one with a NaN or infinite pose or twist is broken (an
+    error). Each gets one log line ending in ``consequence``. The caller counts a broken
+    state's stamp as seen, so a repeat of it is stale."""
+    t = stamp_ns(msg.header.stamp)
+    if t <= last_ns:
+        logger.warning(f'stale odom: header.stamp={t * 1e-9:.9f} s is not newer than the last '
+                       f'state (t={last_ns * 1e-9:.9f} s): {consequence}')
+        return t, False
+    bad = invalid_odometry_field(msg)
+    if bad is not None:
+        logger.error(f'odom at t={t * 1e-9:.6f} s rejected: {bad[0]}={bad[1]} is invalid: '
+                     f'expected finite numbers: {consequence}')
+        return t, False
+    return t, True
+
+
 def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointState:
     """Rotor speeds (rad/s) as a JointState named rotor_0..3."""
     msg = msg or JointState(name=list(ROTOR_NAMES))

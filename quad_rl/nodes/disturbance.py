@@ -17,8 +17,7 @@ from quad_rl.config import ConfigError, doc_of, episode_seed, from_mapping
 from quad_rl.disturbances import (MODELS, NODE_NAME, ComposedDisturbance, DisturbanceConfig,
                                   DisturbanceInput, build_disturbance, default_ros_parameters,
                                   parse_ros_parameters)
-from quad_rl.nodes.conversions import (invalid_odometry_field, odometry_to_state,
-                                       parameter_value, stamp_ns)
+from quad_rl.nodes.conversions import odometry_to_state, parameter_value, screen_odometry
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import SimConfig
@@ -160,20 +159,11 @@ class DisturbanceNode(Node):
         return response
 
     def _on_odom(self, msg: Odometry) -> None:
-        t_ns = stamp_ns(msg.header.stamp)
-        if t_ns <= self._last_ns:
-            # Sim time never runs backwards: an older state is from an earlier step or
-            # episode, and stepping the models on it would shift the whole series.
-            self.get_logger().warning(
-                f'stale odom: header.stamp={t_ns * 1e-9:.9f} s is not newer than the last '
-                f'state (t={self._last_ns * 1e-9:.9f} s): no disturbance')
-            return
-        bad = invalid_odometry_field(msg)
-        if bad is not None:
-            # Rejected before the models see it; its stamp is used up, as in the reward node.
-            self._last_ns = t_ns
-            self.get_logger().error(f'odom at t={t_ns * 1e-9:.6f} s rejected: {bad[0]}='
-                                    f'{bad[1]} is invalid: expected finite numbers')
+        # Stepping the models on an old state would shift the whole series; a broken one
+        # never reaches them.
+        t_ns, usable = screen_odometry(self.get_logger(), msg, self._last_ns, 'no disturbance')
+        if not usable:
+            self._last_ns = max(self._last_ns, t_ns)  # a broken state's stamp is used up
             return
         self._check_period(t_ns)
         self._last_ns = t_ns

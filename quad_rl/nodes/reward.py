@@ -52,7 +52,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, require
-from quad_rl.nodes.conversions import invalid_odometry_field, parameter_value, stamp_ns
+from quad_rl.nodes.conversions import parameter_value, screen_odometry
 from quad_rl.nodes.params import declare_config, reject_unknown_parameters
 from quad_rl.nodes.qos import LOOP_QOS
 from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
@@ -257,20 +257,11 @@ class RewardNode(Node):
     # -- lockstep --------------------------------------------------------------------
 
     def _on_odom(self, msg: Odometry) -> None:
-        t = stamp_ns(msg.header.stamp)
-        if t <= self._last_stamp:
-            # Sim time never runs backwards: an older state is from an earlier step or
-            # episode (a second simulator, a replay), and its reward would be wrong.
-            self.get_logger().warning(
-                f'stale odom: header.stamp={t * 1e-9:.9f} s is not newer than the last state '
-                f'(t={self._last_stamp * 1e-9:.9f} s): no reward')
-            return
-        self._last_stamp = t
-        # A broken state is rejected before the evaluators see it (its stamp is used up).
-        bad = invalid_odometry_field(msg)
-        if bad is not None:
-            self.get_logger().error(f'no reward for the odom at t={t * 1e-9:.6f} s: {bad[0]}='
-                                    f'{bad[1]} is invalid: expected finite numbers')
+        # A second simulator or a replay can send old states; a broken one never reaches the
+        # evaluators.
+        t, usable = screen_odometry(self.get_logger(), msg, self._last_stamp, 'no reward')
+        self._last_stamp = max(self._last_stamp, t)
+        if not usable:
             return
         p = msg.pose.pose.position
         try:
