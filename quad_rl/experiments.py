@@ -384,7 +384,7 @@ def _fmt(mean: float, half: float, digits: int = 3) -> str:
     return f'{mean:.{digits}f}' + (f' ± {half:.{digits}f}' if np.isfinite(half) else '')
 
 
-def _variants(exp: ExperimentConfig, runs: list[Run]) -> dict[tuple, list[Run]]:
+def _variants(runs: list[Run]) -> dict[tuple, list[Run]]:
     grouped: dict[tuple, list[Run]] = {}
     for run in runs:
         grouped.setdefault(run.variant, []).append(run)
@@ -396,15 +396,15 @@ def _label(variant: tuple, skip: str = '') -> str:
     return ', '.join(level.label for level in axes)
 
 
-def summarize(exp: ExperimentConfig, runs: list[Run]) -> list[dict]:
+def summarize(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray]) -> list[dict]:
     """One row per variant and condition: mean ± 95 % CI over the finished seeds of the
     per-seed means (distance over the last 5 s, crash rate, rotor speed), plus the training
-    curve's last tenth (mean episode distance)."""
+    curve's last tenth (mean episode distance); ``logs``: each finished run's episode log."""
     rows = []
-    for variant, group in _variants(exp, runs).items():
+    for variant, group in _variants(runs).items():
         done = [run for run in group if run.done()]
         results = [json.loads((run.directory / 'result.json').read_text()) for run in done]
-        tail = [_training_tail(run) for run in done]
+        tail = [_training_tail(logs[run.directory]) for run in done]
         for condition in exp.evaluations:
             per_seed = [r['conditions'][condition] for r in results]
             row = {axis: level.label for axis, level in zip(exp.axes, variant)}
@@ -417,9 +417,7 @@ def summarize(exp: ExperimentConfig, runs: list[Run]) -> list[dict]:
     return rows
 
 
-def _training_tail(run: Run) -> float:
-    from quad_rl.training import read_episode_log
-    log = read_episode_log(run.directory / 'episodes.csv')
+def _training_tail(log: np.ndarray) -> float:
     if log.size == 0:
         return float('nan')
     last = log['timesteps'] >= 0.9 * log['timesteps'].max()
@@ -428,7 +426,10 @@ def _training_tail(run: Run) -> float:
 
 def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
                   directory: Path) -> list[Path]:
-    rows = summarize(exp, runs)
+    from quad_rl.training import read_episode_log
+    logs = {run.directory: read_episode_log(run.directory / 'episodes.csv')
+            for run in runs if run.done()}
+    rows = summarize(exp, runs, logs)
     columns = list(rows[0])
     csv_path = directory / 'results.csv'
     write_atomically(csv_path, lambda tmp: Path(tmp).write_text(
@@ -455,14 +456,14 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
     md_path = directory / 'results.md'
     write_atomically(md_path, lambda tmp: Path(tmp).write_text('\n'.join(lines)))
     training, evaluation = directory / 'training.png', directory / 'evaluation.png'
-    plot_training(exp, runs, training, budget.steps)
+    plot_training(exp, runs, logs, training, budget.steps)
     plot_evaluations(exp, runs, evaluation)
     return [csv_path, md_path, training, evaluation]
 
 
 def _panel_groups(exp: ExperimentConfig, runs: list[Run]):
     """(row title, [(label, runs)]) per level of figure_by (one row if none)."""
-    variants = _variants(exp, runs)
+    variants = _variants(runs)
     if not exp.figure_by:
         return [('', [(_label(v), g) for v, g in variants.items()])]
     index = list(exp.axes).index(exp.figure_by)
@@ -488,10 +489,10 @@ def _figure(rows: int, cols: int):
     return plt, fig, axes
 
 
-def plot_training(exp: ExperimentConfig, runs: list[Run], path: Path, steps: int) -> None:
+def plot_training(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray],
+                  path: Path, steps: int) -> None:
     """Training curves per variant (mean and 95 % CI over seeds, in bins of steps): the
     environment's metrics, the same for every variant, and the own reward's return."""
-    from quad_rl.training import read_episode_log
     groups = _panel_groups(exp, runs)
     metrics = (('mean_distance_m', 'episode mean distance [m]'),
                ('env_return', 'episode env return ΣD'),
@@ -501,14 +502,13 @@ def plot_training(exp: ExperimentConfig, runs: list[Run], path: Path, steps: int
     centres = (edges[:-1] + edges[1:]) / 2
     for r, (title, lines) in enumerate(groups):
         for i, (label, group) in enumerate(lines):
-            logs = [read_episode_log(run.directory / 'episodes.csv') for run in group
-                    if run.done()]
-            logs = [log for log in logs if log.size]
-            if not logs:
+            seeds = [logs[run.directory] for run in group if run.done()]
+            seeds = [log for log in seeds if log.size]
+            if not seeds:
                 continue
             for c, (key, ylabel) in enumerate(metrics):
-                binned = np.full((len(logs), CURVE_BINS), np.nan)
-                for s, log in enumerate(logs):
+                binned = np.full((len(seeds), CURVE_BINS), np.nan)
+                for s, log in enumerate(seeds):
                     which = np.clip(np.digitize(log['timesteps'], edges) - 1, 0, CURVE_BINS - 1)
                     for b in np.unique(which):
                         binned[s, b] = np.mean(log[key][which == b])
