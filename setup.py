@@ -27,12 +27,12 @@ setup(
     license='MIT',
     entry_points={
         'console_scripts': [
-            'simulator = quad_rl.nodes.simulator:main',
-            'controller = quad_rl.nodes.controller:main',
-            'disturbance = quad_rl.nodes.disturbance:main',
-            'reward = quad_rl.nodes.reward:main',
-            'recorder = quad_rl.nodes.recorder:main',
-            'replay = quad_rl.nodes.replay:main',
+            'simulator = quad_rl.ros.nodes.simulator:main',
+            'controller = quad_rl.ros.nodes.controller:main',
+            'disturbance = quad_rl.ros.nodes.disturbance:main',
+            'reward = quad_rl.ros.nodes.reward:main',
+            'recorder = quad_rl.ros.nodes.recorder:main',
+            'replay = quad_rl.ros.nodes.replay:main',
             'learner = quad_rl.cli:learner_main',
             'quad-rl = quad_rl.cli:main',
         ],

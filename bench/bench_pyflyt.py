@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from quad_rl.bench import bench_env, bench_graph, bench_lockstep_env, interleaved_medians
+from quad_rl.ros.bench import bench_env, bench_graph, bench_lockstep_env, interleaved_medians
 
 PYFLYT_ENV_ID = 'PyFlyt/QuadX-Hover-v4'
 PYFLYT_DEFAULT_AGENT_HZ = 40      # QuadXHoverEnv's default

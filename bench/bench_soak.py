@@ -36,8 +36,8 @@ def soak(steps: int, sample_s: float, seed: int, noise: float, reward_mode: str,
          progress: bool = True) -> list[dict]:
     from tqdm import tqdm
 
-    from quad_rl.graph import apply_ros_environment
-    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    from quad_rl.processes import apply_ros_environment
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
     from quad_rl.reward import RewardConfig
 
     apply_ros_environment()

@@ -6,7 +6,7 @@ Run after the set-up (tools/setup.sh): ``python bench/bench_steps.py [steps]`` o
 
 import sys
 
-from quad_rl.bench import run_benchmarks
+from quad_rl.ros.bench import run_benchmarks
 
 if __name__ == '__main__':
     run_benchmarks(int(sys.argv[1]) if len(sys.argv) > 1 else 3000)

@@ -4,7 +4,7 @@ as ratios to in-process (one run). ``python bench/bench_training.py [steps]`` af
 
 import sys
 
-from quad_rl.bench import run_training_benchmarks
+from quad_rl.ros.bench import run_training_benchmarks
 
 if __name__ == '__main__':
     run_training_benchmarks(int(sys.argv[1]) if len(sys.argv) > 1 else 4096)

@@ -1,6 +1,6 @@
 """Bags of the loop topics: rosbag2 folders (metadata.yaml version 9 + MCAP, ros2msg schemas,
 CDR) written from raw CDR bytes, their episode index, repair after a crash, and reading back.
-ROS-free (rosbags only), except :func:`recording`, which starts the recorder executable."""
+ROS-free (rosbags only); the recorder node and the launcher that starts it are on the ROS side."""
 
 from __future__ import annotations
 
@@ -8,12 +8,9 @@ import bisect
 import fcntl
 import json
 import os
-import signal
 import struct
-import subprocess
 import time
 from array import array
-from contextlib import contextmanager
 from functools import lru_cache
 from io import BytesIO, StringIO
 from pathlib import Path
@@ -572,53 +569,5 @@ def _ranges(values: list[int]) -> str:
         else ', '.join(map(str, values))
 
 
-# -- the recorder as a process ---------------------------------------------------------
-
 def default_bag_name() -> str:
     return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
-
-
-@contextmanager
-def recording(namespaces: Iterable[str] = ('',), out_dir: Path | str = 'bags',
-              name: str | None = None, compression: str = 'zstd',
-              topics: Iterable[str] | None = None, env: dict[str, str] | None = None,
-              log_dir: Path | None = None, ready_timeout_s: float = 10.0,
-              stop_timeout_s: float = 30.0):
-    """Run the installed ``recorder`` executable for the duration of the block and yield the
-    bag folder; on exit it is stopped with SIGINT, which finalizes the bag."""
-    from quad_rl.graph import node_executable, node_processes, params_args, ros_environment
-    name = name or default_bag_name()
-    bag = Path(out_dir) / name
-    params = {'namespaces': list(namespaces), 'out_dir': str(out_dir), 'name': name,
-              'compression': compression}
-    if topics is not None:
-        params['topics'] = list(topics)
-    cmd = [str(node_executable('recorder'))] + params_args(overrides=_param_texts(params))
-    with node_processes([cmd], env or ros_environment(), log_dir) as (proc,):
-        deadline = time.monotonic() + ready_timeout_s
-        # The recorder creates its first file once it has subscribed.
-        while not (bag / f'{name}_0.mcap').exists():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f'the recorder did not start (status {proc.poll()})'
-                                   + (f': see {log_dir}' if log_dir else ''))
-            time.sleep(0.02)
-        try:
-            yield bag
-        finally:
-            # Stop it here, with more patience than node_processes' 5 s: closing writes the
-            # summary and metadata.yaml, slow on a busy machine.
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=stop_timeout_s)
-                except subprocess.TimeoutExpired:
-                    pass
-            if proc.returncode not in (0, None):
-                raise RuntimeError(f'the recorder failed (status {proc.returncode}); {bag} '
-                                   'may need reindexing' + (f': see {log_dir}' if log_dir
-                                                            else ''))
-
-
-def _param_texts(params: dict) -> dict[str, str]:
-    """-p values in ROS YAML syntax (lists of strings quoted)."""
-    return {k: json.dumps(v) if isinstance(v, list) else v for k, v in params.items()}

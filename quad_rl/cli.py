@@ -1,4 +1,6 @@
-"""The quad-rl command line: fly the PID controller over the ROS graph, benchmark."""
+"""The quad-rl command line, on top of both layers: it wires the ROS-free core (training,
+experiments, bags, reports) to the ROS side (the graph envs, the nodes, the recorder). ROS is
+imported only by the commands that need it, so the others start without it."""
 
 from __future__ import annotations
 
@@ -15,15 +17,23 @@ import numpy as np
 from quad_rl.config import ConfigError, load_ros_yaml, split_params
 
 
+def graph_env_factory(cfg, index: int, log_dir: Path):
+    """The training envs over the ROS graph (see quad_rl.training.EnvFactory), imported only
+    when a graph run asks for them."""
+    from quad_rl.ros.lockstep_env import graph_env_factory as ros_factory
+    return ros_factory(cfg, index, log_dir)
+
+
 def _fly(args) -> int:
-    from quad_rl.graph import fly_over_topics, share_dir
-    from quad_rl.nodes.controller import EpisodeConfig
-    from quad_rl.nodes.simulator import SimulatorNodeConfig
+    from quad_rl.paths import config_dir
     from quad_rl.physics import SimConfig
     from quad_rl.pid_control import PidConfig
     from quad_rl.plots import plot_flight, write_atomically
+    from quad_rl.ros.graph import fly_over_topics
+    from quad_rl.ros.nodes.controller import EpisodeConfig
+    from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
 
-    config = Path(args.config_dir or share_dir() / 'config')
+    config = Path(args.config_dir or config_dir())
     sim_params = load_ros_yaml(config / 'simulator.yaml', 'simulator')
     ctrl_params = load_ros_yaml(config / 'controller.yaml', 'controller')
     ctrl_params.update(episodes=args.episodes, seed=args.seed)
@@ -48,12 +58,12 @@ def _fly(args) -> int:
 
 
 def _train(args) -> int:
-    from quad_rl.bags import recording
-    from quad_rl.graph import NodeLost, apply_ros_environment, share_dir
-    from quad_rl.training import (env_namespace, load_train_config, request_stop, run_dir_for,
-                                  train)
+    from quad_rl.paths import config_dir
+    from quad_rl.processes import NodeLost, apply_ros_environment
+    from quad_rl.train_config import load_train_config
+    from quad_rl.training import request_stop, run_dir_for, train
 
-    cfg = load_train_config(args.config or share_dir() / 'config' / 'train_hover.yaml',
+    cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml',
                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
                              'total_timesteps': args.steps, 'n_envs': args.n_envs})
     if cfg.graph != 'in-process':
@@ -66,12 +76,16 @@ def _train(args) -> int:
           f'({cfg.graph}, {cfg.n_envs} env(s))')
     run_dir = Path(args.resume) if args.resume else run_dir_for(cfg, Path(args.out))
     record = cfg.graph != 'in-process' and not args.no_record
+    recorder: contextlib.AbstractContextManager = contextlib.nullcontext()
+    if record:
+        from quad_rl.ros.protocol import env_namespace
+        from quad_rl.ros.recording import recording
+        recorder = recording([env_namespace(i) for i in range(cfg.n_envs)], run_dir / 'bags',
+                             name=run_dir.name, env=dict(os.environ), log_dir=run_dir / 'logs')
     try:
         # Every loop topic of every env into one bag, started before the graph.
-        with (recording([env_namespace(i) for i in range(cfg.n_envs)], run_dir / 'bags',
-                        name=run_dir.name, env=dict(os.environ), log_dir=run_dir / 'logs')
-              if record else contextlib.nullcontext()):
-            train(cfg, Path(args.out), run_dir=run_dir)
+        with recorder:
+            train(cfg, Path(args.out), run_dir=run_dir, env_factory=graph_env_factory)
     except KeyboardInterrupt:
         print('interrupted: the latest checkpoint is in the run folder (--resume it)',
               file=sys.stderr)
@@ -91,7 +105,8 @@ def _train(args) -> int:
 
 
 def _eval(args) -> int:
-    from quad_rl.training import evaluate, load_train_config, plot_evaluation
+    from quad_rl.evaluation import evaluate, plot_evaluation
+    from quad_rl.train_config import load_train_config
 
     run_dir = Path(args.run)
     cfg = load_train_config(run_dir / 'config.yaml')
@@ -106,7 +121,7 @@ def _eval(args) -> int:
 
 
 def _bench(args) -> int:
-    from quad_rl.bench import run_benchmarks
+    from quad_rl.ros.bench import run_benchmarks
     run_benchmarks(steps=args.steps)
     return 0
 
@@ -177,9 +192,9 @@ def main(argv=None) -> int:
         return disturbances_main(argv[1:])
     if argv[:1] == ['experiment']:
         from quad_rl.experiments import main as experiment_main
-        return experiment_main(argv[1:])
+        return experiment_main(argv[1:], env_factory=graph_env_factory)
     if argv[:1] == ['replay']:
-        from quad_rl.nodes.replay import main as replay_main
+        from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:

@@ -1,7 +1,7 @@
 """Configuration dataclasses: the one source of defaults for the core, the nodes and the CLI.
 
 Every field carries its unit in its name or docstring. Nodes declare their ROS parameters from
-these dataclasses (see ``quad_rl.nodes.params``); YAML files under ``config/`` use the ROS
+these dataclasses (see ``quad_rl.ros.params``); YAML files under ``config/`` use the ROS
 ``node_name: ros__parameters:`` form and only override these defaults.
 """
 

@@ -14,9 +14,9 @@ import numpy as np
 
 from quad_rl.config import (ConfigError, episode_seed, load_ros_yaml, require,
                             require_positive)
-from quad_rl.disturbances import (DEFAULT_DT_S, MODEL_NAMES, NODE_NAME, ComposedDisturbance,
-                                  DisturbanceInput, build_disturbance,
-                                  parse_ros_parameters)
+from quad_rl.disturbance_params import NODE_NAME, parse_ros_parameters
+from quad_rl.disturbances import (DEFAULT_DT_S, MODEL_NAMES, ComposedDisturbance, DisturbanceInput,
+                                  build_disturbance)
 
 UNITS = {'force': ('N', 'force (N)'), 'wind': ('mps', 'wind (m/s)')}
 

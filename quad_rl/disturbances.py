@@ -12,9 +12,8 @@ from typing import Any, ClassVar, Mapping, Sequence
 import numpy as np
 import scipy.linalg
 
-from quad_rl.config import (ConfigError, field, from_mapping, require,
-                            require_finite, require_non_negative, require_positive,
-                            require_vector)
+from quad_rl.config import (ConfigError, field, from_mapping, require, require_finite,
+                            require_non_negative, require_positive, require_vector)
 
 DEFAULT_DT_S = 1.0 / 30.0
 FT_PER_M = 1.0 / 0.3048
@@ -618,86 +617,3 @@ def build_disturbance(spec: Sequence[Mapping[str, Any]] | Mapping[str, Any],
         models.append(build_model(model, params, dt_s, name))
         names.append(unique)
     return ComposedDisturbance(models, names)
-
-
-# --- ROS parameter form (config/disturbance.yaml) -----------------------------------------------
-
-NODE_NAME = 'disturbance'
-# Parameters every rclpy node may carry; they are not disturbance parameters.
-ROS_OWN_PARAMETERS = ('use_sim_time', 'start_type_description_service', 'qos_overrides')
-
-
-@dataclasses.dataclass
-class DisturbanceConfig:
-    models: list[str] = field(['dryden'], 'model instances to sum: model names or names of '
-                                          'sections whose `model` key names the model')
-    seed: int = field(0, 'run seed; episode k is seeded with episode_seed(seed, k)')
-
-    def validate(self) -> None:
-        require(isinstance(self.models, list) and all(isinstance(m, str) for m in self.models),
-                'models', self.models, 'a list of model instance names')
-        require(isinstance(self.seed, int) and self.seed >= 0, 'seed', self.seed,
-                'an integer >= 0')
-
-
-def _nest(params: Mapping[str, Any]) -> dict[str, Any]:
-    """Dotted ROS names ('sine.amplitude_n') to nested mappings."""
-    nested: dict[str, Any] = {}
-    for key, value in params.items():
-        if value is None:
-            # rclpy reports a parameter file's empty list as unset: keep the default.
-            continue
-        head, _, rest = str(key).partition('.')
-        if rest:
-            section = nested.setdefault(head, {})
-            require(isinstance(section, dict), head, section, 'a parameter section')
-            section.update(_nest({rest: value}))
-        elif isinstance(value, Mapping):
-            nested.setdefault(head, {}).update(_nest(value))
-        else:
-            nested[head] = value
-    return nested
-
-
-def parse_ros_parameters(params: Mapping[str, Any], models: Sequence[str] | None = None
-                         ) -> tuple[DisturbanceConfig, list[dict[str, Any]]]:
-    """(node config, build_disturbance spec) from ``ros__parameters`` (nested or dotted keys).
-
-    ``models`` overrides the parameter ``models``. An instance name is a model name or a
-    section with a ``model`` key; a section named after a model overrides its defaults."""
-    nested = _nest({k: v for k, v in params.items()
-                    if str(k).partition('.')[0] not in ROS_OWN_PARAMETERS})
-    top_fields = {f.name for f in dataclasses.fields(DisturbanceConfig)}
-    sections = {k: v for k, v in nested.items() if k not in top_fields}
-    for key, value in sections.items():
-        require(isinstance(value, dict), key, value,
-                f'a parameter section or one of {", ".join(sorted(top_fields))}')
-    config = from_mapping(DisturbanceConfig, {k: v for k, v in nested.items()
-                                              if k in top_fields})
-    spec = []
-    for name in (config.models if models is None else models):
-        section = dict(sections.get(name, {}))
-        model = section.pop('model', name)
-        require(model in MODELS, f'{name}.model' if name in sections else 'model', model,
-                f'one of {", ".join(MODEL_NAMES)}')
-        spec.append({'model': model, 'name': name, **section})
-    # A section that is not sampled is still checked: a typo in it is an error now, not when
-    # the section is first selected.
-    for name in set(sections) - {entry['name'] for entry in spec}:
-        section = dict(sections[name])
-        model = section.pop('model', name)
-        require(model in MODELS, f'{name}.model', model,
-                f'one of {", ".join(MODEL_NAMES)} (a section named otherwise needs a model key)')
-        build_model(model, section, name=name)
-    return config, spec
-
-
-def default_ros_parameters() -> dict[str, Any]:
-    """Every default as ``ros__parameters`` content (what config/disturbance.yaml holds).
-
-    Empty-list defaults are left out: ROS 2 parameter files read ``[]`` as unset."""
-    out: dict[str, Any] = dataclasses.asdict(DisturbanceConfig())
-    for name, cls in MODELS.items():
-        out[name] = {k: v for k, v in dataclasses.asdict(cls.config_class()).items()
-                     if v != []}
-    return out

@@ -27,8 +27,10 @@ import numpy as np
 import yaml
 
 from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.paths import config_dir
 from quad_rl.plots import write_atomically
-from quad_rl.training import SERIES, TrainConfig
+from quad_rl.evaluation import SERIES
+from quad_rl.train_config import TrainConfig
 
 FIRST_EVAL_SEED = 10000
 CURVE_BINS = 40
@@ -125,11 +127,6 @@ def merge(base: dict, overrides: dict) -> dict:
     return out
 
 
-def config_dir() -> Path:
-    from quad_rl.graph import share_dir
-    return share_dir() / 'config'
-
-
 def resolve_config_path(name_or_path: str) -> Path:
     """A path, or the name of a config under config/experiments/ (with or without .yaml)."""
     path = Path(name_or_path)
@@ -200,10 +197,12 @@ def plan(exp: ExperimentConfig, budget_name: str, out: Path) -> list[Run]:
 
 # --- one run (a child process) -------------------------------------------------------------
 
-def run_job(run_dir: Path) -> int:
-    """Train (or resume) one run, then evaluate it under each condition not yet evaluated."""
-    from quad_rl.graph import apply_ros_environment
-    from quad_rl.training import evaluate, request_stop, train
+def run_job(run_dir: Path, env_factory=None) -> int:
+    """Train (or resume) one run, then evaluate it under each condition not yet evaluated;
+    ``env_factory`` makes the training envs (see :func:`quad_rl.training.train`)."""
+    from quad_rl.processes import apply_ros_environment
+    from quad_rl.evaluation import evaluate
+    from quad_rl.training import request_stop, train
 
     spec = json.loads((run_dir / 'job.json').read_text())
     cfg = from_mapping(TrainConfig, spec['train'])
@@ -213,7 +212,8 @@ def run_job(run_dir: Path) -> int:
         apply_ros_environment()
     try:
         if not (run_dir / 'final.zip').exists():
-            train(cfg, run_dir.parent, run_dir=run_dir, progress=False)
+            train(cfg, run_dir.parent, run_dir=run_dir, progress=False,
+                  env_factory=env_factory)
         summaries = {}
         for condition, disturbance in spec['evaluations'].items():
             summary_path = run_dir / f'eval_{condition}.json'
@@ -270,7 +270,7 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
     """Run every unfinished run of the grid, ``jobs`` at a time, each its own process on its
     own ROS domain; write the results. 0: all finished; 130: interrupted (re-run the same
     command to finish); 1: a run failed (its job.log says why)."""
-    from quad_rl.graph import _die_with_parent, ros_environment
+    from quad_rl.processes import die_with_parent, ros_environment
     from tqdm import tqdm
 
     runs = plan(exp, budget_name, out)
@@ -307,9 +307,9 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
                 env = dict(os.environ, **ros_environment(domain), PYTHONUNBUFFERED='1')
                 with open(run.directory / 'job.log', 'a') as log:
                     proc = subprocess.Popen(
-                        [sys.executable, '-m', 'quad_rl.experiments', '--job',
+                        [sys.executable, '-m', 'quad_rl.cli', 'experiment', '--job',
                          str(run.directory)], stdout=log, stderr=subprocess.STDOUT, env=env,
-                        start_new_session=True, preexec_fn=_die_with_parent)
+                        start_new_session=True, preexec_fn=die_with_parent)
                 running.append((proc, run, domain))
             time.sleep(0.2)
             for entry in [e for e in running if e[0].poll() is not None]:
@@ -571,7 +571,9 @@ def plot_evaluations(exp: ExperimentConfig, runs: list[Run], path: Path) -> None
 
 # --- command line --------------------------------------------------------------------------
 
-def main(argv=None) -> int:
+def main(argv=None, env_factory=None) -> int:
+    """``quad-rl experiment``; ``env_factory`` makes a graph run's envs (the command line
+    passes the ROS side's)."""
     parser = argparse.ArgumentParser(
         prog='quad-rl experiment', description='Run one of the paper\'s studies: every run of '
         'its grid (resumable), then results.md/csv and the figures.')
@@ -588,7 +590,7 @@ def main(argv=None) -> int:
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
     if args.job:
-        return run_job(Path(args.job))
+        return run_job(Path(args.job), env_factory)
     try:
         if not args.config:
             raise ConfigError('config is missing: expected an experiment YAML or one of '
@@ -609,7 +611,3 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f'quad-rl experiment: error: {exc}', file=sys.stderr)
         return 2
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -11,7 +11,8 @@ import numpy as np
 
 from quad_rl.config import (episode_seed, field, require, require_non_negative, require_positive,
                             require_vector)
-from quad_rl.disturbances import DisturbanceInput, build_disturbance, parse_ros_parameters
+from quad_rl.disturbance_params import parse_ros_parameters
+from quad_rl.disturbances import DisturbanceInput, build_disturbance
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, QuadState, SimConfig
 from quad_rl.reward import MultiPidReward, RewardConfig
 

@@ -8,7 +8,7 @@ import uuid
 
 import pytest
 
-from quad_rl.graph import ros_environment
+from quad_rl.processes import ros_environment
 
 
 @pytest.fixture

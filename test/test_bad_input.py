@@ -28,18 +28,20 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from quad_rl.config import ConfigError, from_mapping, split_params  # noqa: E402
-from quad_rl.disturbances import build_disturbance, parse_ros_parameters  # noqa: E402
-from quad_rl.graph import node_executable, params_args, ros_environment, share_dir  # noqa: E402
+from quad_rl.disturbance_params import parse_ros_parameters  # noqa: E402
+from quad_rl.disturbances import build_disturbance  # noqa: E402
+from quad_rl.paths import share_dir  # noqa: E402
+from quad_rl.processes import ros_environment  # noqa: E402
+from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
-from quad_rl.nodes.controller import EpisodeConfig  # noqa: E402
-from quad_rl.nodes.conversions import ROTOR_NAMES, parameter, stamp_ns  # noqa: E402
-from quad_rl.nodes.conversions import ticks_to_stamp  # noqa: E402
-from quad_rl.nodes.qos import LOOP_QOS  # noqa: E402
-from quad_rl.nodes.simulator import SimulatorNodeConfig  # noqa: E402
+from quad_rl.ros.nodes.controller import EpisodeConfig  # noqa: E402
+from quad_rl.ros.protocol import (LOOP_QOS, ROTOR_NAMES, parameter, stamp_ns,  # noqa: E402
+                                  ticks_to_stamp)
+from quad_rl.ros.nodes.simulator import SimulatorNodeConfig  # noqa: E402
 from quad_rl.physics import RPM_TO_RAD_S, SimConfig  # noqa: E402
 from quad_rl.pid_control import PidConfig  # noqa: E402
 from quad_rl.reward import RewardConfig  # noqa: E402
-from quad_rl.training import load_train_config  # noqa: E402
+from quad_rl.train_config import load_train_config  # noqa: E402
 
 NAN, INF = float('nan'), float('inf')
 PYB_HZ, TICKS = 240, 8                 # the simulator's default rates: 30 Hz control

@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 import rclpy
 
-from quad_rl.bags import (LOOP_TOPICS, Bag, BagError, BagWriter, recording, reindex,
-                          typestore)
-from quad_rl.graph import node_executable, node_processes, params_args
-from quad_rl.nodes.recorder import wait_for_recorder
+from quad_rl.bags import LOOP_TOPICS, Bag, BagError, BagWriter, reindex, typestore
+from quad_rl.ros.recording import recording
+from quad_rl.processes import node_processes
+from quad_rl.ros.graph import node_executable, params_args
+from quad_rl.ros.nodes.recorder import wait_for_recorder
 
 EPISODES, STEPS = 2, 30
 
@@ -268,9 +269,9 @@ def test_a_signal_finalizes_the_bag_with_a_complete_index(rclpy_context, ros_env
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from quad_rl.nodes.conversions import rotor_message, ticks_to_stamp
-    from quad_rl.nodes.qos import LOOP_QOS
-    from quad_rl.nodes.runtime import wait_until
+    from quad_rl.ros.protocol import rotor_message, ticks_to_stamp
+    from quad_rl.ros.protocol import LOOP_QOS
+    from quad_rl.ros.runtime import wait_until
     cmd = [str(node_executable('recorder'))] + params_args(overrides={
         'namespaces': f'["{ros_namespace}"]', 'out_dir': str(tmp_path), 'name': 'sig'},
         namespace=None)

@@ -23,13 +23,13 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
 from quad_rl.config import episode_seed  # noqa: E402
-from quad_rl.disturbances import (DisturbanceInput, build_disturbance,  # noqa: E402
-                                  parse_ros_parameters)
-from quad_rl.graph import node_executable, node_processes, params_args  # noqa: E402
-from quad_rl.nodes.conversions import parameter, stamp_ns, ticks_to_stamp  # noqa: E402
-from quad_rl.nodes.disturbance import DisturbanceNode  # noqa: E402
-from quad_rl.nodes.qos import LOOP_QOS  # noqa: E402
-from quad_rl.nodes.runtime import spin  # noqa: E402
+from quad_rl.disturbance_params import parse_ros_parameters  # noqa: E402
+from quad_rl.disturbances import DisturbanceInput, build_disturbance  # noqa: E402
+from quad_rl.processes import node_processes  # noqa: E402
+from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
+from quad_rl.ros.protocol import LOOP_QOS, parameter, stamp_ns, ticks_to_stamp  # noqa: E402
+from quad_rl.ros.nodes.disturbance import DisturbanceNode  # noqa: E402
+from quad_rl.ros.runtime import spin  # noqa: E402
 from quad_rl.physics import SimConfig  # noqa: E402
 from quad_rl.pid_control import PidConfig  # noqa: E402
 

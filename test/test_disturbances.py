@@ -15,6 +15,7 @@ import scipy.signal
 import scipy.special
 
 from quad_rl.config import ConfigError, episode_seed, load_ros_yaml
+from quad_rl import disturbance_params as params_form
 from quad_rl import disturbances as dist
 from quad_rl.disturbance_cli import main as cli_main
 
@@ -563,10 +564,10 @@ def test_bad_dt_and_seed():
 # --- ROS parameter form ------------------------------------------------------------------------
 
 def test_config_yaml_holds_the_defaults():
-    params = load_ros_yaml(ROOT / 'config' / 'disturbance.yaml', dist.NODE_NAME)
-    assert params == dist.default_ros_parameters()
-    config, spec = dist.parse_ros_parameters(params)
-    assert config.models == dist.DisturbanceConfig().models
+    params = load_ros_yaml(ROOT / 'config' / 'disturbance.yaml', params_form.NODE_NAME)
+    assert params == params_form.default_ros_parameters()
+    config, spec = params_form.parse_ros_parameters(params)
+    assert config.models == params_form.DisturbanceConfig().models
     dist.build_disturbance(spec, DT)
 
 
@@ -574,7 +575,7 @@ def test_parse_ros_parameters_dotted_instances_and_unset():
     params = {'models': ['sine', 'sine_z', 'arma_wind'], 'seed': 3,
               'sine.amplitude_n': 0.02, 'sine_z.model': 'sine', 'sine_z.axis': 'z',
               'arma_wind.ar': None, 'arma_wind.correlation_time_s': 1.0}
-    config, spec = dist.parse_ros_parameters(params)
+    config, spec = params_form.parse_ros_parameters(params)
     assert config.seed == 3
     composed = dist.build_disturbance(spec, DT)
     assert composed.names == ['sine', 'sine_z', 'arma_wind']
@@ -582,7 +583,7 @@ def test_parse_ros_parameters_dotted_instances_and_unset():
     assert composed.models[1].config.axis == 'z'
     assert composed.models[2].ar[0] == pytest.approx(math.exp(-DT))
     with pytest.raises(ConfigError, match=r'^model=.*dryden'):
-        dist.parse_ros_parameters({'models': ['wind']})
+        params_form.parse_ros_parameters({'models': ['wind']})
 
 
 # --- CLI ---------------------------------------------------------------------------------------

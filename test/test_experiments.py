@@ -123,7 +123,7 @@ def test_the_episode_log_drops_what_came_after_the_checkpoint(tmp_path):
 
 
 def _experiment(args, **kwargs):
-    return subprocess.Popen([sys.executable, '-m', 'quad_rl.experiments', *args],
+    return subprocess.Popen([sys.executable, '-m', 'quad_rl.cli', 'experiment', *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             **kwargs)
 

@@ -13,8 +13,10 @@ import time
 import numpy as np
 import pytest
 
-from quad_rl.bags import Bag, EpisodeIndex, episode_end_record, recording, typestore
-from quad_rl.graph import NodeLost, node_executable, node_processes, params_args
+from quad_rl.bags import Bag, EpisodeIndex, episode_end_record, typestore
+from quad_rl.ros.recording import recording
+from quad_rl.processes import NodeLost, node_processes
+from quad_rl.ros.graph import node_executable, params_args
 from process_tree import alive, cmdline, descendants, start_training
 from quad_rl.hover_env import HoverTaskConfig
 
@@ -85,8 +87,8 @@ def stop(proc: subprocess.Popen) -> None:
 @pytest.mark.parametrize('name', NODES)
 def test_a_killed_node_is_named_within_2s_and_the_env_goes_on_once_it_is_back(
         ros_env, ros_namespace, tmp_path, capfd, name):
-    from quad_rl.graph import start_node_process
-    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    from quad_rl.processes import start_node_process
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
     actions = small_actions()
     fqn = f'{ros_namespace}/{name}'
     hand = None
@@ -131,7 +133,7 @@ def test_a_killed_node_is_named_within_2s_and_the_env_goes_on_once_it_is_back(
 @pytest.mark.slow
 def test_on_node_loss_restart_restarts_the_process_the_env_started(ros_env, ros_namespace,
                                                                    tmp_path, capfd):
-    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
     actions = small_actions(1)
     env = LockstepHoverEnv(TASK, mode='processes', namespace=ros_namespace,
                            log_dir=tmp_path / 'logs', on_node_loss='restart', node_wait_s=20.0)
@@ -163,7 +165,7 @@ def test_on_node_loss_restart_restarts_the_process_the_env_started(ros_env, ros_
 def test_a_node_the_env_did_not_start_is_found_quiet_by_its_probe(ros_env, ros_namespace,
                                                                   tmp_path):
     # Graph 'external': no process to poll, so only the parameter-service probe can tell.
-    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
     commands = [[str(node_executable(name))] + params_args(namespace=ros_namespace)
                 for name in ('simulator', 'reward')]
     with node_processes(commands, ros_env, tmp_path / 'logs') as (sim, reward):

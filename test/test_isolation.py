@@ -14,8 +14,8 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from quad_rl.graph import (apply_ros_environment, node_processes, ros_environment,  # noqa: E402
-                           share_dir)
+from quad_rl.paths import share_dir  # noqa: E402
+from quad_rl.processes import apply_ros_environment, node_processes, ros_environment  # noqa: E402
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
 
 ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
@@ -116,7 +116,7 @@ def test_two_graphs_in_two_domains_run_side_by_side_and_never_meet(ros_env, tmp_
     from rclpy.node import Node
 
     from quad_rl.hover_env import HoverEnv
-    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
 
     steps, seeds, namespace = 120, {'a': 1, 'b': 2}, '/quad_0'
     domains = dict(zip('ab', random.SystemRandom().sample(range(1, 102), 2)))

@@ -7,7 +7,7 @@ import pytest
 from stable_baselines3.common.env_checker import check_env
 
 from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+from quad_rl.ros.lockstep_env import LockstepHoverEnv
 from quad_rl.reward import RewardConfig
 
 TASK = HoverTaskConfig(episode_s=1.5)

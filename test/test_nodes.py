@@ -14,9 +14,9 @@ from sensor_msgs.msg import JointState
 
 from quad_rl.config import episode_seed
 from quad_rl.flight import fly
-from quad_rl.graph import fly_over_topics, node_executable, share_dir
-from quad_rl.nodes.conversions import parameter, rotor_message, stamp_ns
-from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.paths import share_dir
+from quad_rl.ros.graph import fly_over_topics, node_executable
+from quad_rl.ros.protocol import LOOP_QOS, parameter, rotor_message, stamp_ns
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 
@@ -95,8 +95,8 @@ def test_a_bad_parameter_is_a_one_line_error_and_exit_status_2(ros_env, param, v
 
 
 def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):
-    from quad_rl.nodes.runtime import spin
-    from quad_rl.nodes.simulator import SimulatorNode
+    from quad_rl.ros.runtime import spin
+    from quad_rl.ros.nodes.simulator import SimulatorNode
 
     sim = SimulatorNode(context=rclpy_context)
     client_node = sim.create_client(SetParameters, 'reset')

@@ -24,10 +24,10 @@ from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed
 from quad_rl.flight import fly
-from quad_rl.graph import node_executable, node_processes, params_args
-from quad_rl.nodes.conversions import parameter, stamp_ns
-from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.reward import (DESCRIPTION_QOS, REWARD_NAMES, RewardNode, reward_values)
+from quad_rl.processes import node_processes
+from quad_rl.ros.graph import node_executable, params_args
+from quad_rl.ros.protocol import LOOP_QOS, parameter, stamp_ns
+from quad_rl.ros.nodes.reward import DESCRIPTION_QOS, REWARD_NAMES, RewardNode, reward_values
 from quad_rl.physics import QuadrotorSim, SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 from quad_rl.reward import MODES, MultiPidReward, RewardConfig, RewardOutput

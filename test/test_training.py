@@ -12,9 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quad_rl.graph import node_executable, share_dir
+from quad_rl.paths import share_dir
+from quad_rl.ros.graph import node_executable
 from process_tree import alive, descendants, environ, script_name, start_training
-from quad_rl.training import TrainConfig, load_train_config, train
+from quad_rl.train_config import TrainConfig, load_train_config
+from quad_rl.training import train
 
 SHORT = {'task': {'episode_s': 2.0}, 'eval_seeds': [10000, 10001],
          'checkpoint_every_steps': 256}
@@ -132,9 +134,9 @@ def test_controller_node_flies_a_trained_policy_like_the_in_process_twin(ros_env
                                                                          ros_namespace):
     from quad_rl.config import episode_seed
     from quad_rl.flight import fly
-    from quad_rl.graph import fly_over_topics
+    from quad_rl.ros.graph import fly_over_topics
     from quad_rl.physics import QuadrotorSim, SimConfig
-    from quad_rl.training import PolicyPilot
+    from quad_rl.pilot import PolicyPilot
     cfg = config(graph='in-process', total_timesteps=512,
                  hyperparameters={'n_steps': 256, 'batch_size': 64})
     run = train(cfg, tmp_path, progress=False)

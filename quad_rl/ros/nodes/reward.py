@@ -52,10 +52,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, require
-from quad_rl.nodes.conversions import parameter_value, screen_odometry
-from quad_rl.nodes.params import declare_config, reject_unknown_parameters
-from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.protocol import LOOP_QOS, parameter_value, screen_odometry
+from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 from quad_rl.reward import NUM_EVALUATORS, MultiPidReward, RewardConfig, RewardOutput
 
 REWARD_NAMES = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]

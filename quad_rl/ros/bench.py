@@ -55,7 +55,7 @@ def bench_env(steps: int) -> float:
 
 
 def bench_graph(steps: int, composed: bool) -> float:
-    from quad_rl.graph import fly_over_topics
+    from quad_rl.ros.graph import fly_over_topics
     _, rate = fly_over_topics({}, {'episode_steps': steps}, composed=composed)
     return rate
 
@@ -96,9 +96,9 @@ def run_benchmarks(steps: int = 3000) -> dict[str, float]:
 def bench_lockstep_env(steps: int, mode: str, peer_timeout_s: float = 10.0) -> float:
     """Env steps/s of the hover env over the graph (hover action, no resets); peer_timeout_s
     bounds the (untimed) wait for the graph's nodes to come up."""
-    from quad_rl.graph import apply_ros_environment
+    from quad_rl.processes import apply_ros_environment
     from quad_rl.hover_env import HoverTaskConfig
-    from quad_rl.nodes.lockstep_env import LockstepHoverEnv
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
     apply_ros_environment()
     return _hover_steps_rate(LockstepHoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0),
                                               mode=mode, namespace='/bench',
@@ -110,14 +110,16 @@ def bench_ppo(steps: int, graph: str) -> float:
     import tempfile
     from pathlib import Path
 
-    from quad_rl.graph import apply_ros_environment
-    from quad_rl.training import TrainConfig, train
+    from quad_rl.processes import apply_ros_environment
+    from quad_rl.ros.lockstep_env import graph_env_factory
+    from quad_rl.train_config import TrainConfig
+    from quad_rl.training import train
     if graph != 'in-process':
         apply_ros_environment()
     cfg = TrainConfig(graph=graph, total_timesteps=steps, eval_seeds=[10000],
                       checkpoint_every_steps=steps)
     with tempfile.TemporaryDirectory() as tmp:
-        run = train(cfg, Path(tmp), progress=False)
+        run = train(cfg, Path(tmp), progress=False, env_factory=graph_env_factory)
         import json
         return json.loads((run / 'eval.json').read_text())['train_steps_per_s']
 

@@ -9,7 +9,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
 from quad_rl.config import ConfigError, from_mapping
-from quad_rl.disturbances import ROS_OWN_PARAMETERS
+from quad_rl.disturbance_params import ROS_OWN_PARAMETERS
 
 C = TypeVar('C')
 

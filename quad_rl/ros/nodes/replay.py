@@ -58,7 +58,7 @@ def replay(args, node) -> int:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from quad_rl.nodes.recorder import message_class
+    from quad_rl.ros.nodes.recorder import message_class
     log = node.get_logger()
     if args.rate <= 0:
         raise ConfigError(f'--rate {args.rate} is invalid: expected a value > 0')

@@ -26,8 +26,8 @@ from quad_rl.bags import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYP
                           BagWriter, default_bag_name, episode_record_stamp_ns,
                           header_stamp_ns, string_data)
 from quad_rl.config import ConfigError, field, require
-from quad_rl.nodes.params import declare_config, reject_unknown_parameters
-from quad_rl.nodes.runtime import run_node
+from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.runtime import run_node
 
 MATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -223,7 +223,7 @@ def main(args=None):
 def wait_for_recorder(topics, context, timeout_s: float = 20.0) -> None:
     """Block until the recorder reports a matched publisher on each of ``topics`` (fully
     qualified names), so a graph started next is recorded from its first message."""
-    from quad_rl.nodes.runtime import spin
+    from quad_rl.ros.runtime import spin
     node = Node('recorder_waiter', context=context)
     want = set(topics)
     latest: dict[str, int] = {}

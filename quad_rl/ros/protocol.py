@@ -1,4 +1,6 @@
-"""Conversions between core types and ROS messages, shared by every node."""
+"""The wire protocol of the lockstep graph, in one place: topic names, QoS profiles, message <->
+core conversions, the reward record's schema, reset requests, and the learner-side client of
+the protocol that the controller node and the graph env share."""
 
 from __future__ import annotations
 
@@ -9,11 +11,25 @@ from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rclpy.parameter import parameter_value_to_python
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from quad_rl.physics import QuadState
 
 ROTOR_NAMES = [f'rotor_{i}' for i in range(4)]
+
+# QoS of the lockstep loop: reliable and volatile, so no step is dropped and a late joiner
+# never sees an old step. The loop itself has one step in flight; the depth of 100 is for
+# observers (recorders, monitors) that fall behind for a moment, which a keep-last writer
+# would otherwise overwrite before they take them.
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def env_namespace(index: int) -> str:
+    """The namespace of the index-th env's simulator/reward(/disturbance) nodes."""
+    return f'/quad_{index}'
 
 
 def ticks_to_stamp(tick: int, freq_hz: int, stamp: Time | None = None) -> Time:

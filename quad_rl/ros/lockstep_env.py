@@ -8,6 +8,7 @@ import dataclasses
 import os
 import signal
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -23,17 +24,20 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.bags import episode_end_record
-from quad_rl.graph import (NODE_LOSS_POLICIES, NodeLost, node_executable, node_processes,
-                           params_args, ros_environment, start_node_process)
+from quad_rl.disturbance_params import flatten_parameters
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
-from quad_rl.nodes.disturbance import DisturbanceNode, flatten_parameters
-from quad_rl.nodes.conversions import odometry_to_state, parameter, rotor_message, stamp_ns
-from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.reward import RewardNode, reward_values
-from quad_rl.nodes.runtime import wait_for_known_subscribers
-from quad_rl.nodes.simulator import SimulatorNode
 from quad_rl.physics import SimConfig
+from quad_rl.processes import (NODE_LOSS_POLICIES, NodeLost, node_processes, ros_environment,
+                               start_node_process)
 from quad_rl.reward import RewardConfig
+from quad_rl.ros.graph import node_executable, params_args
+from quad_rl.ros.nodes.disturbance import DisturbanceNode
+from quad_rl.ros.nodes.reward import RewardNode, reward_values
+from quad_rl.ros.nodes.simulator import SimulatorNode
+from quad_rl.ros.protocol import (LOOP_QOS, env_namespace, odometry_to_state, parameter,
+                                  rotor_message, stamp_ns)
+from quad_rl.ros.runtime import wait_for_known_subscribers
+from quad_rl.train_config import TrainConfig
 
 GRAPH_MODES = ('composed', 'processes', 'external')
 PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
@@ -50,7 +54,7 @@ class LockstepHoverEnv(gym.Env):
     Node faults: a step (or reset answer) that has not come within ``step_timeout_s`` means a
     peer went quiet when its process (one this env started) has exited, or when it does not
     answer a parameter-service probe sent a third of the way in. The env logs one line naming
-    the node and, per ``on_node_loss``: ``stop`` raises :class:`quad_rl.graph.NodeLost`;
+    the node and, per ``on_node_loss``: ``stop`` raises :class:`quad_rl.processes.NodeLost`;
     ``wait`` ends the episode (truncated, ``info['cut_short']`` = the node) and the next
     ``reset()`` waits up to ``node_wait_s`` for the node to answer again (restarted by
     someone, with the same namespace and parameters), then starts a fresh episode, or raises
@@ -502,3 +506,18 @@ class LockstepHoverEnv(gym.Env):
 
 def _text(what) -> str:
     return what() if callable(what) else what
+
+
+def graph_env_factory(cfg: TrainConfig, index: int, log_dir: Path | None = None):
+    """The index-th training env of a graph run (quad_rl.training.EnvFactory): a
+    LockstepHoverEnv driving the simulator/reward(/disturbance) nodes of
+    ``env_namespace(index)``, started per ``cfg.graph``."""
+    task, sim, reward = cfg.configs()
+
+    def make() -> LockstepHoverEnv:
+        return LockstepHoverEnv(task, sim, reward, mode=cfg.graph,
+                                namespace=env_namespace(index), log_dir=log_dir,
+                                disturbance=cfg.disturbance or None,
+                                on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
+                                step_timeout_s=cfg.step_timeout_s)
+    return make

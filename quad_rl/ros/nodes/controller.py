@@ -14,11 +14,9 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from quad_rl.config import field, require
-from quad_rl.nodes.conversions import (odometry_to_state, parameter, rotor_message,
-                                       stamp_ns)
-from quad_rl.nodes.params import declare_config, reject_unknown_parameters
-from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.protocol import LOOP_QOS, odometry_to_state, parameter, rotor_message, stamp_ns
+from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 
@@ -66,7 +64,7 @@ class ControllerNode(Node):
         self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
         reject_unknown_parameters(self)
         if self.episode_cfg.policy_run:
-            from quad_rl.training import PolicyPilot
+            from quad_rl.pilot import PolicyPilot
             self.pilot = PolicyPilot(self.episode_cfg.policy_run)
             self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
                                    f'{self.episode_cfg.policy_run}')

@@ -9,8 +9,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.task import Future
 
-from quad_rl.nodes.conversions import stamp_ns
-from quad_rl.nodes.qos import LOOP_QOS
+from quad_rl.ros.protocol import LOOP_QOS, stamp_ns
 
 
 class TrajectoryRecorder(Node):

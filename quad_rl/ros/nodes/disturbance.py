@@ -14,29 +14,17 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 
 from quad_rl.config import ConfigError, doc_of, episode_seed, from_mapping
-from quad_rl.disturbances import (MODELS, NODE_NAME, ComposedDisturbance, DisturbanceConfig,
-                                  DisturbanceInput, build_disturbance, default_ros_parameters,
-                                  parse_ros_parameters)
-from quad_rl.nodes.conversions import odometry_to_state, parameter_value, screen_odometry
-from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers
+from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ros_parameters,
+                                        flatten_parameters, parse_ros_parameters)
+from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
 from quad_rl.physics import SimConfig
+from quad_rl.ros.protocol import LOOP_QOS, odometry_to_state, parameter_value, screen_odometry
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
 # The control period the models step by comes from the simulator's rates, declared under the
 # simulator's names so one parameter file can serve both nodes.
 RATE_PARAMS = ('pyb_freq_hz', 'ctrl_freq_hz')
 RESET_FIELDS = ('seed', 'episode')
-
-
-def flatten_parameters(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
-    """Nested ``ros__parameters`` to dotted ROS names."""
-    flat: dict[str, Any] = {}
-    for key, value in params.items():
-        if isinstance(value, Mapping):
-            flat.update(flatten_parameters(value, f'{prefix}{key}.'))
-        else:
-            flat[f'{prefix}{key}'] = value
-    return flat
 
 
 def _description(name: str) -> str:

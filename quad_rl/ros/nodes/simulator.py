@@ -19,12 +19,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
-from quad_rl.nodes.conversions import (OdometryWriter, parameter_value, rotor_message,
-                                       rotor_command_from_message, stamp_ns, ticks_to_stamp)
-from quad_rl.nodes.params import (declare_config, reject_unknown_parameters,
-                                  validating_callback)
-from quad_rl.nodes.qos import LOOP_QOS
-from quad_rl.nodes.runtime import run_node, wait_for_known_subscribers, wait_until
+from quad_rl.ros.protocol import (OdometryWriter, parameter_value, rotor_command_from_message,
+                                  rotor_message, stamp_ns, ticks_to_stamp)
+from quad_rl.ros.params import declare_config, reject_unknown_parameters, validating_callback
+from quad_rl.ros.protocol import LOOP_QOS
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wait_until
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 
 RESET_FIELDS = ('seed', 'episode', 'position_m', 'rpy_rad', 'velocity_mps',

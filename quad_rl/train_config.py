@@ -1,0 +1,111 @@
+"""A training run's configuration (one YAML file, config/train_hover.yaml), checked whole
+before anything runs, and the stable-baselines3 algorithms it names."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.physics import SimConfig
+from quad_rl.processes import NODE_LOSS_POLICIES
+from quad_rl.reward import RewardConfig
+
+ALGOS = ('ppo', 'sac', 'a2c')
+GRAPHS = ('in-process', 'composed', 'processes', 'external')
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """A training run (config/train_hover.yaml)."""
+
+    algo: str = field('ppo', 'ppo, sac or a2c.')
+    seed: int = field(0, 'Seeds Python, NumPy, torch and the envs.')
+    total_timesteps: int = field(100000, 'Environment steps to train for.')
+    graph: str = field('composed', 'in-process (no ROS), composed (one process, real topics), '
+                       'processes (the installed node executables) or external (nodes '
+                       'already running, e.g. from launch/train.launch.py).')
+    n_envs: int = field(1, 'Parallel envs; over the graph each is a namespaced '
+                        'simulator/reward pair (/quad_0, /quad_1, ...).')
+    normalize: bool = field(True, 'VecNormalize observations and rewards.')
+    checkpoint_every_steps: int = field(25000, 'Atomic checkpoint period, steps.')
+    eval_seeds: list = field(list(range(10000, 10020)), 'Held-out evaluation seeds.')
+    torch_threads: int = field(1, 'torch.set_num_threads (tiny networks are faster on one).')
+    hyperparameters: dict = field({}, 'Keyword arguments of the SB3 algorithm.')
+    task: dict = field({}, 'HoverTaskConfig overrides.')
+    sim: dict = field({}, 'SimConfig overrides.')
+    reward: dict = field({'mode': 'env'}, 'RewardConfig overrides.')
+    disturbance: dict = field({}, "The disturbance node's parameters (config/disturbance.yaml "
+                              'form); empty = no disturbance.')
+    on_node_loss: str = field('stop', 'When a simulator, disturbance or reward node goes quiet '
+                              'mid-episode (over the graph): stop (checkpoint, then exit with '
+                              'an error naming the node), wait (cut the episode short and '
+                              'wait node_wait_s for the node to be restarted, then go on from '
+                              'a fresh episode) or restart (as wait, after restarting the '
+                              'node processes the run started itself: graph processes).')
+    node_wait_s: float = field(30.0, 'How long wait/restart wait for a lost node to answer '
+                               'again, s; then training stops as with stop.')
+    step_timeout_s: float = field(1.5, 'A step with no answer for this long, s, means a node '
+                                  'went quiet if one does not answer a probe (or its process '
+                                  'exited, which is seen at once); a normal step takes ~1 ms.')
+
+    def validate(self) -> None:
+        require(self.algo in ALGOS, 'algo', self.algo, f'one of {", ".join(ALGOS)}')
+        require(self.graph in GRAPHS, 'graph', self.graph, f'one of {", ".join(GRAPHS)}')
+        for name in ('total_timesteps', 'n_envs', 'checkpoint_every_steps', 'torch_threads'):
+            value = getattr(self, name)
+            require(isinstance(value, int) and value > 0, name, value, 'an integer > 0')
+        require(len(self.eval_seeds) > 0, 'eval_seeds', self.eval_seeds, 'at least one seed')
+        require(self.on_node_loss in NODE_LOSS_POLICIES, 'on_node_loss', self.on_node_loss,
+                f'one of {", ".join(NODE_LOSS_POLICIES)}')
+        require(isinstance(self.node_wait_s, (int, float)) and self.node_wait_s >= 0,
+                'node_wait_s', self.node_wait_s, 'a value >= 0')
+        require(isinstance(self.step_timeout_s, (int, float)) and self.step_timeout_s > 0,
+                'step_timeout_s', self.step_timeout_s, 'a value > 0')
+        require(all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                    for s in self.eval_seeds), 'eval_seeds', self.eval_seeds,
+                'a list of integers >= 0')
+        _, sim, _ = self.configs()
+        # Checked here, not when the run starts: a bad value must not leave a run folder.
+        if self.disturbance:
+            from quad_rl.disturbances import build_disturbance
+            from quad_rl.disturbance_params import parse_ros_parameters
+            try:
+                build_disturbance(parse_ros_parameters(self.disturbance)[1], sim.ctrl_dt_s)
+            except ConfigError as exc:
+                raise ConfigError(f'disturbance.{exc}') from None
+        if self.hyperparameters:
+            import inspect
+            own = {'self', 'policy', 'env', 'seed', 'device', 'tensorboard_log', 'verbose',
+                   '_init_setup_model'}
+            known = set(inspect.signature(algorithm_class(self.algo).__init__).parameters) - own
+            for key, value in self.hyperparameters.items():
+                if key not in known:
+                    raise ConfigError(f'hyperparameters.{key} is not a known parameter of '
+                                      f'{self.algo.upper()} (given {value!r}): expected one of '
+                                      f'{", ".join(sorted(known))}')
+
+    def configs(self) -> tuple[HoverTaskConfig, SimConfig, RewardConfig]:
+        return (from_mapping(HoverTaskConfig, self.task, 'task'),
+                from_mapping(SimConfig, self.sim, 'sim'),
+                from_mapping(RewardConfig, self.reward, 'reward'))
+
+
+def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f'cannot read training config {path}: {exc}'.splitlines()[0]) from None
+    require(isinstance(data, dict), f'training config {path}', data,
+            'a mapping of TrainConfig fields (algo: ppo, ...)')
+    data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return from_mapping(TrainConfig, data)
+
+
+def algorithm_class(name: str):
+    from stable_baselines3 import A2C, PPO, SAC
+    return {'ppo': PPO, 'sac': SAC, 'a2c': A2C}[name]
