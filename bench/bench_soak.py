@@ -90,7 +90,7 @@ def summarize(samples: list[dict], warmup: float, tolerance_pct: float) -> dict:
 
 
 def write_csv(samples: list[dict], path: Path) -> None:
-    from quad_rl.plots import write_atomically
+    from quad_rl.files import write_atomically
 
     def write(tmp):
         with open(tmp, 'w', newline='') as f:
@@ -105,7 +105,7 @@ def plot(samples: list[dict], summary: dict, path: Path) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from quad_rl.plots import write_atomically
+    from quad_rl.files import write_atomically
 
     steps = np.array([s['steps'] for s in samples])
     fig, (ax_rate, ax_rss) = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5),

@@ -28,7 +28,8 @@ def _fly(args) -> int:
     from quad_rl.paths import config_dir
     from quad_rl.physics import SimConfig
     from quad_rl.pid_control import PidConfig
-    from quad_rl.plots import plot_flight, write_atomically
+    from quad_rl.files import write_atomically
+    from quad_rl.plots import plot_flight
     from quad_rl.ros.graph import fly_over_topics
     from quad_rl.ros.nodes.controller import EpisodeConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from quad_rl.hover_env import HoverEnv
-from quad_rl.plots import write_atomically
+from quad_rl.files import write_atomically
 from quad_rl.train_config import algorithm_class, TrainConfig
 
 # Per-step series of an evaluated episode (left out of eval.json).

@@ -28,7 +28,7 @@ import yaml
 
 from quad_rl.config import ConfigError, field, from_mapping, require
 from quad_rl.paths import config_dir
-from quad_rl.plots import write_atomically
+from quad_rl.files import write_atomically
 from quad_rl.evaluation import SERIES
 from quad_rl.train_config import TrainConfig
 

@@ -2,23 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-
-def write_atomically(path: Path, writer) -> None:
-    """Call ``writer(tmp_path)`` and move the result into place, so a failure never leaves a
-    half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f'.{path.name}.tmp{os.getpid()}{path.suffix}')
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+from quad_rl.files import write_atomically
 
 
 def plot_flight(trajectory: np.ndarray, target_m, path: Path, title: str) -> None:

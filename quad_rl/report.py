@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from quad_rl.bags import Bag, BagError, split_topic
-from quad_rl.plots import write_atomically
+from quad_rl.files import write_atomically
 
 DEFAULT_TARGET_M = (0.0, 0.0, 1.0)
 

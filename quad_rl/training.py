@@ -18,7 +18,7 @@ import yaml
 
 from quad_rl.config import ConfigError
 from quad_rl.evaluation import SERIES, evaluate, in_process_env, plot_evaluation
-from quad_rl.plots import write_atomically
+from quad_rl.files import write_atomically
 from quad_rl.processes import NodeLost
 from quad_rl.train_config import algorithm_class, TrainConfig
 

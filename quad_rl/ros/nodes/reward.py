@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -52,6 +51,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, require
+from quad_rl.files import write_atomically
 from quad_rl.ros.protocol import LOOP_QOS, parameter_value, screen_odometry
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
@@ -184,8 +184,8 @@ class RewardNode(Node):
                                f'updates, {learner.samples} samples)')
 
     def save_weights(self) -> None:
-        """Write the learned attention and learner state to ``weights_path`` atomically (a
-        temporary file in the same folder, then os.replace); no-op without a path."""
+        """Write the learned attention and learner state to ``weights_path`` atomically and
+        synced to disk; no-op without a path."""
         if self._weights_path is None:
             return
         state = self.reward.state_dict()
@@ -193,17 +193,10 @@ class RewardNode(Node):
         state['learner']['pending_q'] = [q.tolist() for q in state['learner']['pending_q']]
         path = self._weights_path
         log = self._shutdown_safe_logger()
-        tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, 'wb') as f:
-                torch.save(state, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
+            write_atomically(path, lambda tmp: torch.save(state, tmp), sync=True)
         except OSError as exc:
             log.error(f'cannot save learned attention to {path}: {exc}')
-            tmp.unlink(missing_ok=True)
             return
         learner = self.reward.learner
         log.info(f'saved learned attention to {path} ({learner.updates} updates, '

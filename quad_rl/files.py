@@ -1,0 +1,23 @@
+"""Files that are either whole or absent: written beside their target and renamed into place."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def write_atomically(path: Path, writer, sync: bool = False) -> None:
+    """Call ``writer(tmp_path)`` and move the result into place, so a failure never leaves a
+    half-written file; with ``sync`` the data reaches the disk before the rename (a file that
+    must survive a power cut, not only a crash of this process)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f'.{path.name}.tmp{os.getpid()}{path.suffix}')
+    try:
+        writer(tmp)
+        if sync:
+            with open(tmp, 'rb') as f:
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
