@@ -46,6 +46,11 @@ def require_finite(name: str, value: Any) -> None:
             name, value, 'finite number(s)')
 
 
+def require_int(name: str, value: Any, low: int, high: int) -> None:
+    require(isinstance(value, int) and not isinstance(value, bool) and low <= value <= high,
+            name, value, f'an integer in [{low}, {high}]')
+
+
 def require_positive(name: str, value: float) -> None:
     require_finite(name, value)
     require(value > 0, name, value, 'a value > 0')

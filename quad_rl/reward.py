@@ -1,20 +1,18 @@
 """Multi-PID self-attention reward (paper Eqs. 17-23, Algorithm 4) and its ablations, ROS-free;
-every reward, Q value and env_reward it emits lies in [q_min, Q_MAX] = [q_min, 2]."""
+every reward, Q value and env_reward it emits lies in [q_min, Q_MAX] = [q_min, 2]. The
+attention itself (torch) is in quad_rl.attention, imported only by the modes that use it."""
 
 from __future__ import annotations
 
-import collections
 import copy
 import dataclasses
 import math
 from typing import Any, Sequence
 
 import numpy as np
-import torch
-from torch import nn
 
-from quad_rl.config import (ConfigError, field, require, require_finite, require_non_negative,
-                            require_positive, require_vector)
+from quad_rl.config import (ConfigError, field, require, require_finite, require_int,
+                            require_non_negative, require_positive, require_vector)
 
 NUM_EVALUATORS = 5
 Q_MAX = 2.0
@@ -86,32 +84,27 @@ class RewardConfig:
         require_non_negative('integral_clip', self.integral_clip)
         require_finite('q_min', self.q_min)
         require(-1e6 <= self.q_min < Q_MAX, 'q_min', self.q_min, f'a value in [-1e6, {Q_MAX:g})')
-        _require_int('heads', self.heads, 1, 64)
-        _require_int('embed_dim', self.embed_dim, 1, 1024)
+        require_int('heads', self.heads, 1, 64)
+        require_int('embed_dim', self.embed_dim, 1, 1024)
         require(self.embed_dim % self.heads == 0, 'heads', self.heads,
                 f'a divisor of embed_dim={self.embed_dim}')
-        _require_int('seed', self.seed, 0, 2**63 - 1)
+        require_int('seed', self.seed, 0, 2**63 - 1)
         require(isinstance(self.consensus_init, bool), 'consensus_init', self.consensus_init,
                 'true or false')
         require_positive('softmin_temperature', self.softmin_temperature)
         require(self.softmin_temperature >= 1e-6, 'softmin_temperature',
                 self.softmin_temperature, 'a value >= 1e-6')
-        _require_int('single_pid_index', self.single_pid_index, 0, NUM_EVALUATORS - 1)
+        require_int('single_pid_index', self.single_pid_index, 0, NUM_EVALUATORS - 1)
         require_positive('learning_rate', self.learning_rate)
         require_finite('learned_discount', self.learned_discount)
         require(0.0 <= self.learned_discount < 1.0, 'learned_discount', self.learned_discount,
                 'a value in [0, 1)')
-        _require_int('learned_horizon_steps', self.learned_horizon_steps, 1, 10_000)
-        _require_int('learned_batch_size', self.learned_batch_size, 1, 100_000)
-        _require_int('learned_buffer_size', self.learned_buffer_size,
-                     max(1, self.learned_batch_size), 10_000_000)
-        _require_int('learned_update_every', self.learned_update_every, 1, 10_000_000)
+        require_int('learned_horizon_steps', self.learned_horizon_steps, 1, 10_000)
+        require_int('learned_batch_size', self.learned_batch_size, 1, 100_000)
+        require_int('learned_buffer_size', self.learned_buffer_size,
+                    max(1, self.learned_batch_size), 10_000_000)
+        require_int('learned_update_every', self.learned_update_every, 1, 10_000_000)
         require_positive('learned_grad_clip', self.learned_grad_clip)
-
-
-def _require_int(name: str, value: Any, low: int, high: int) -> None:
-    require(isinstance(value, int) and not isinstance(value, bool) and low <= value <= high,
-            name, value, f'an integer in [{low}, {high}]')
 
 
 def _position(name: str, value: Any) -> tuple[float, float, float]:
@@ -198,213 +191,6 @@ class PidEvaluator:
         return PidEvaluation(q, d, error_m, self._integral_m_s, motion_m)
 
 
-class AttentionReward(nn.Module):
-    """Self-attention over the Q values (Eqs. 19-23) on ``torch.nn.MultiheadAttention``.
-
-    Each Q_i is a token embedded by Linear(1, d); multi-head self-attention; the outputs are
-    mean-pooled and projected by Linear(d, 1) to a scalar. Given the attention weights the map is
-    affine in the Q values, reward = intercept + sum_j w_j Q_j, with
-    w_j = sum_h c_h mean_i A^h_ij, c_h the slope of head h's value path; :meth:`token_weights`
-    returns these exact w_j. With ``consensus_init`` the projection is solved so c_h = 1/heads and
-    the intercept is 0: the reward is then the convex combination sum_j w_j Q_j with w_j the
-    column mean of the head-averaged attention matrix, and inherits the bounds of the Q values.
-    """
-
-    def __init__(self, num_tokens: int = NUM_EVALUATORS, embed_dim: int = 16, heads: int = 4,
-                 seed: int = 0, consensus_init: bool = True) -> None:
-        super().__init__()
-        _require_int('heads', heads, 1, 64)
-        _require_int('embed_dim', embed_dim, 1, 1024)
-        require(embed_dim % heads == 0, 'heads', heads, f'a divisor of embed_dim={embed_dim}')
-        self.num_tokens = num_tokens
-        self.heads = heads
-        # fork_rng: the seed fixes these weights without touching the caller's global RNG.
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            self.embed = nn.Linear(1, embed_dim, dtype=torch.float64)
-            self.attention = nn.MultiheadAttention(embed_dim, heads, batch_first=True,
-                                                   dtype=torch.float64)
-            self.project = nn.Linear(embed_dim, 1, dtype=torch.float64)
-        if consensus_init:
-            self.calibrate_consensus()
-        # eval(): MultiheadAttention's fused inference path (same numbers, fewer kernels).
-        self.eval()
-        self.refresh()
-
-    def forward(self, q: torch.Tensor, need_weights: bool = True
-                ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """q: (batch, tokens) -> (unclipped reward (batch,), per-head attention
-        (batch, heads, tokens, tokens) or None)."""
-        tokens = self.embed(q.unsqueeze(-1))
-        out, weights = self.attention(tokens, tokens, tokens, need_weights=need_weights,
-                                      average_attn_weights=False)
-        return self.project(out.mean(dim=1)).squeeze(-1), weights
-
-    def head_slopes(self) -> torch.Tensor:
-        """c_h: d(reward)/dQ_j of head h per unit attention weight, shape (heads,)."""
-        with torch.no_grad():
-            return self._head_directions() @ self.project.weight[0]
-
-    def refresh(self) -> None:
-        """Recompute cached slopes after the parameters changed (optimizer step, loading)."""
-        self._slopes = self.head_slopes()
-        self.slopes_np = self._slopes.numpy().copy()
-
-    def token_weights(self, head_weights: torch.Tensor) -> torch.Tensor:
-        """The weight of each Q in the reward, (batch, tokens), from forward()'s attention."""
-        return torch.einsum('h,bhj->bj', self._slopes, head_weights.mean(dim=2))
-
-    def intercept(self) -> float:
-        """The constant term of the reward given the attention weights (0 after consensus
-        init)."""
-        with torch.no_grad():
-            return float(self._head_offsets().sum() + self.project.weight[0]
-                         @ self.attention.out_proj.bias + self.project.bias[0])
-
-    def objective(self, q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """Learned-mode loss: mean squared error of the unclipped output against ``target``."""
-        raw, _ = self(q, need_weights=False)
-        return torch.mean((raw - target) ** 2)
-
-    def calibrate_consensus(self) -> None:
-        """Solve the output projection (minimum change to its seeded value) so every head's
-        slope is 1/heads and the intercept is 0."""
-        with torch.no_grad():
-            directions = self._head_directions()               # (heads, d)
-            p0 = self.project.weight[0].clone()
-            wanted = torch.full((self.heads,), 1.0 / self.heads, dtype=p0.dtype)
-            gram = directions @ directions.T
-            # solve, not lstsq: MKL's lstsq differs in the last bits with memory alignment,
-            # which would break seed determinism; the Gram matrix is generically SPD.
-            try:
-                correction = torch.linalg.solve(gram, wanted - directions @ p0)
-            except torch.linalg.LinAlgError:
-                correction = torch.linalg.lstsq(gram, wanted - directions @ p0).solution
-            self.project.weight[0] = p0 + directions.T @ correction
-            self.project.bias.zero_()
-            self.project.bias[0] = -self.intercept()
-
-    def _head_directions(self) -> torch.Tensor:
-        d = self.embed.out_features
-        w_v = self.attention.in_proj_weight[2 * d:]
-        w_o = self.attention.out_proj.weight
-        value_slope = w_v @ self.embed.weight[:, 0]
-        hd = d // self.heads
-        return torch.stack([w_o[:, h * hd:(h + 1) * hd] @ value_slope[h * hd:(h + 1) * hd]
-                            for h in range(self.heads)])
-
-    def _head_offsets(self) -> torch.Tensor:
-        d = self.embed.out_features
-        w_v = self.attention.in_proj_weight[2 * d:]
-        b_v = self.attention.in_proj_bias[2 * d:]
-        w_o = self.attention.out_proj.weight
-        value_offset = w_v @ self.embed.bias + b_v
-        hd = d // self.heads
-        p = self.project.weight[0]
-        return torch.stack([p @ (w_o[:, h * hd:(h + 1) * hd] @ value_offset[h * hd:(h + 1) * hd])
-                            for h in range(self.heads)])
-
-
-class AttentionLearner:
-    """Learned mode's online objective (see ``LEARNED_OBJECTIVE``).
-
-    Targets come from the environment reward only, never from the policy's TD loss (which
-    would let the reward chase the critic and collapse). The target of step t is known H steps
-    later, so samples enter the buffer with that delay; ``end_episode()`` flushes the rest.
-    """
-
-    def __init__(self, module: AttentionReward, cfg: RewardConfig) -> None:
-        self.module = module
-        self._cfg = cfg
-        self._discount = cfg.learned_discount
-        self._horizon = 1 if cfg.learned_discount == 0.0 else cfg.learned_horizon_steps
-        self._discounts = self._discount ** np.arange(self._horizon, dtype=np.float64)
-        self.optimizer = torch.optim.Adam(module.parameters(), lr=cfg.learning_rate)
-        self._generator = torch.Generator().manual_seed(cfg.seed)
-        n = module.num_tokens
-        self._buffer_q = torch.zeros(cfg.learned_buffer_size, n, dtype=torch.float64)
-        self._buffer_target = torch.zeros(cfg.learned_buffer_size, dtype=torch.float64)
-        self._stored = 0
-        self._next = 0
-        self._since_update = 0
-        self._pending_q: list[np.ndarray] = []
-        self._pending_d: list[float] = []
-        self.updates = 0
-        self.samples = 0
-        self.losses: collections.deque[float] = collections.deque(maxlen=10_000)
-
-    def observe(self, q_values: np.ndarray, env_reward: float) -> None:
-        self._pending_q.append(q_values.copy())
-        self._pending_d.append(env_reward)
-        if len(self._pending_d) == self._horizon:
-            self._emit(float(np.dot(self._discounts, self._pending_d))
-                       / float(self._discounts.sum()))
-
-    def end_episode(self) -> None:
-        while self._pending_d:
-            m = len(self._pending_d)
-            self._emit(float(np.dot(self._discounts[:m], self._pending_d))
-                       / float(self._discounts[:m].sum()))
-
-    def buffer(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The stored (Q values, targets) samples."""
-        return self._buffer_q[:self._stored].clone(), self._buffer_target[:self._stored].clone()
-
-    def _emit(self, target: float) -> None:
-        q = self._pending_q.pop(0)
-        self._pending_d.pop(0)
-        self._buffer_q[self._next] = torch.from_numpy(q)
-        self._buffer_target[self._next] = target
-        self._next = (self._next + 1) % self._buffer_q.shape[0]
-        self._stored = min(self._stored + 1, self._buffer_q.shape[0])
-        self.samples += 1
-        self._since_update += 1
-        if (self._since_update >= self._cfg.learned_update_every
-                and self._stored >= self._cfg.learned_batch_size):
-            self._since_update = 0
-            self._update()
-
-    def _update(self) -> None:
-        index = torch.randint(self._stored, (self._cfg.learned_batch_size,),
-                              generator=self._generator)
-        self.optimizer.zero_grad(set_to_none=True)
-        self.module.train()
-        loss = self.module.objective(self._buffer_q[index], self._buffer_target[index])
-        loss.backward()
-        nn.utils.clip_grad_norm_(self.module.parameters(), self._cfg.learned_grad_clip)
-        self.optimizer.step()
-        # eval(): MultiheadAttention's fused inference path (same numbers, fewer kernels).
-        self.module.eval()
-        self.module.refresh()
-        self.updates += 1
-        self.losses.append(loss.item())
-
-    def state_dict(self) -> dict[str, Any]:
-        """Optimizer, sample buffer and pending targets: loading resumes bit-for-bit."""
-        return {'optimizer': self.optimizer.state_dict(), 'updates': self.updates,
-                'samples': self.samples, 'generator': self._generator.get_state(),
-                'buffer_q': self._buffer_q.clone(), 'buffer_target': self._buffer_target.clone(),
-                'stored': self._stored, 'next': self._next, 'since_update': self._since_update,
-                'pending_q': [q.copy() for q in self._pending_q],
-                'pending_d': list(self._pending_d), 'losses': list(self.losses)}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state['buffer_q'].shape != self._buffer_q.shape:
-            raise ConfigError(f'learned_buffer_size={self._buffer_q.shape[0]} is invalid: '
-                              f'expected {state["buffer_q"].shape[0]} as in the saved state')
-        self.optimizer.load_state_dict(state['optimizer'])
-        self.updates = int(state['updates'])
-        self.samples = int(state['samples'])
-        self._generator.set_state(state['generator'])
-        self._buffer_q.copy_(state['buffer_q'])
-        self._buffer_target.copy_(state['buffer_target'])
-        self._stored, self._next = int(state['stored']), int(state['next'])
-        self._since_update = int(state['since_update'])
-        self._pending_q = [np.array(q, dtype=np.float64) for q in state['pending_q']]
-        self._pending_d = [float(d) for d in state['pending_d']]
-        self.losses = collections.deque(state['losses'], maxlen=10_000)
-
-
 @dataclasses.dataclass
 class RewardOutput:
     """One reward step."""
@@ -430,13 +216,14 @@ class MultiPidReward:
         c = self.cfg
         self.evaluator = PidEvaluator(c.target_position_m, c.kp, c.ki, c.kd, c.dt_s,
                                       c.k_exponent, c.integral_clip, c.q_min)
-        self.attention: AttentionReward | None = None
-        self.learner: AttentionLearner | None = None
+        self.attention = None
+        self.learner = None
         if c.mode in ATTENTION_MODES:
+            # torch is imported here, not at the top: the modes without attention (and every
+            # process that only needs the reward's schema or config) start without it.
+            from quad_rl.attention import AttentionLearner, AttentionReward
             self.attention = AttentionReward(NUM_EVALUATORS, c.embed_dim, c.heads, c.seed,
                                              c.consensus_init)
-            self._q_in = torch.zeros(1, NUM_EVALUATORS, dtype=torch.float64)
-            self._q_in_np = self._q_in.numpy()
             if c.mode == 'learned':
                 self.learner = AttentionLearner(self.attention, c)
             else:
@@ -481,25 +268,11 @@ class MultiPidReward:
             weights /= weights.sum()
             reward = float(weights @ q)
         else:
-            reward, weights, attention_weights = self._attend(q)
+            reward, weights, attention_weights = self.attention.combine(q)
             if self.learner is not None:
                 self.learner.observe(q, ev.env_reward)
         reward = min(max(reward, self.cfg.q_min), Q_MAX)
         return RewardOutput(reward, ev.env_reward, q.copy(), weights, mode, attention_weights)
-
-    def _attend(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        assert self.attention is not None
-        np.copyto(self._q_in_np[0], q)
-        with torch.inference_mode():
-            raw, head_weights = self.attention(self._q_in)
-        reward = float(raw[0])
-        if not math.isfinite(reward):
-            # Only reachable after learned weights diverged; never hand NaN to the critic.
-            raise FloatingPointError(f'attention reward is {reward} for q_values={q.tolist()}')
-        # numpy for the tiny reductions: same numbers as token_weights(), less dispatch cost.
-        per_head = head_weights[0].numpy()
-        weights = self.attention.slopes_np @ per_head.mean(axis=1)
-        return reward, weights, per_head.mean(axis=0)
 
     def describe(self) -> dict[str, Any]:
         """How the rewards are made (JSON-serialisable), for bag metadata."""

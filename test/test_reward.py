@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from quad_rl.config import ConfigError, from_mapping, load_ros_yaml
-from quad_rl.reward import (MODES, NUM_EVALUATORS, Q_MAX, AttentionReward, MultiPidReward,
+from quad_rl.attention import AttentionReward
+from quad_rl.reward import (MODES, NUM_EVALUATORS, Q_MAX, MultiPidReward,
                             PidEvaluator, RewardConfig)
 
 TARGET = np.array([0.0, 0.0, 1.0])
