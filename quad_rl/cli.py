@@ -86,7 +86,7 @@ def _train(args) -> int:
     try:
         # Every loop topic of every env into one bag, started before the graph.
         with recorder:
-            train(cfg, Path(args.out), run_dir=run_dir, env_factory=graph_env_factory)
+            train(cfg, Path(args.out), run_dir=run_dir, graph_env_factory=graph_env_factory)
     except KeyboardInterrupt:
         print('interrupted: the latest checkpoint is in the run folder (--resume it)',
               file=sys.stderr)
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         return disturbances_main(argv[1:])
     if argv[:1] == ['experiment']:
         from quad_rl.experiments import main as experiment_main
-        return experiment_main(argv[1:], env_factory=graph_env_factory)
+        return experiment_main(argv[1:], graph_env_factory=graph_env_factory)
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:])

@@ -266,7 +266,12 @@ class QuadrotorSim:
         """Advance one control period with the commanded rotor speeds (rad/s). Commands are
         taken in the message's unit so that a command that crossed the wire and one that did
         not are the same numbers."""
-        target = self.check_command(rotor_rad_s)
+        return self.advance(self.check_command(rotor_rad_s))
+
+    def advance(self, target_rpm: np.ndarray) -> QuadState:
+        """Advance one control period towards rotor speeds already checked (and converted)
+        by :meth:`check_command`."""
+        target = target_rpm
         for _ in range(self.cfg.substeps):
             self.rotor_rpm = self.rotor_rpm + self._motor_alpha * (target - self.rotor_rpm)
             self._apply_forces()

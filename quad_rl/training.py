@@ -96,23 +96,22 @@ def read_episode_log(path: Path) -> np.ndarray:
 
 
 def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
-          progress: bool = True, env_factory: EnvFactory | None = None) -> Path:
+          progress: bool = True, graph_env_factory: EnvFactory | None = None) -> Path:
     """Train in ``run_dir`` (default: a new folder under ``out_root``), continuing from its
     latest checkpoint if it has one; checkpoints every ``checkpoint_every_steps`` and on
-    Ctrl-C; returns the run folder holding final.zip, eval.json and eval.png. The envs come
-    from ``env_factory``: in process by default; a graph run needs the ROS side's
-    (``quad_rl.ros.lockstep_env.graph_env_factory``, which ``quad-rl train`` passes)."""
+    Ctrl-C; returns the run folder holding final.zip, eval.json and eval.png. The envs are
+    in process for graph in-process; a graph run makes them with ``graph_env_factory``, the
+    ROS side's (``quad_rl.ros.lockstep_env.graph_env_factory``, which quad-rl passes)."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
 
+    env_factory = in_process_factory if cfg.graph == 'in-process' else graph_env_factory
     if env_factory is None:
-        if cfg.graph != 'in-process':
-            raise ConfigError(f'graph={cfg.graph!r} needs the env factory of the ROS side '
-                              '(quad_rl.ros.lockstep_env.graph_env_factory): expected '
-                              'graph=in-process or env_factory')
-        env_factory = in_process_factory
+        raise ConfigError(f'graph={cfg.graph!r} needs the env factory of the ROS side '
+                          '(quad_rl.ros.lockstep_env.graph_env_factory): expected '
+                          'graph=in-process or a graph_env_factory')
     torch.set_num_threads(cfg.torch_threads)
     set_random_seed(cfg.seed)
     run_dir = run_dir or run_dir_for(cfg, out_root)

@@ -676,7 +676,7 @@ class DisturbanceUnderTest(RewardUnderTest):
 
 DISTURBANCE_MESSAGES = _state_cases('disturbance') + [
     ('disturbance-reset-negative-episode', None, _bad_reset({'episode': -1},
-                                                            ['episode_index=-1'])),
+                                                            ['episode=-1'])),
 ]
 
 

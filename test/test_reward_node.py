@@ -26,11 +26,12 @@ from quad_rl.config import ConfigError, episode_seed
 from quad_rl.flight import fly
 from quad_rl.processes import node_processes
 from quad_rl.ros.graph import node_executable, params_args
-from quad_rl.ros.protocol import LOOP_QOS, parameter, stamp_ns
-from quad_rl.ros.nodes.reward import DESCRIPTION_QOS, REWARD_NAMES, RewardNode, reward_values
 from quad_rl.physics import QuadrotorSim, SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 from quad_rl.reward import MODES, MultiPidReward, RewardConfig, RewardOutput
+from quad_rl.ros.nodes.reward import RewardNode
+from quad_rl.ros.protocol import (LATCHED_QOS, LOOP_QOS, REWARD_NAMES, parameter, reward_values,
+                                  stamp_ns)
 
 # Small learned-mode buffers, so a few dozen steps already run several Adam updates.
 LEARNED_FAST = {'learned_horizon_steps': 5, 'learned_batch_size': 8, 'learned_update_every': 8}
@@ -69,7 +70,7 @@ class Probe(Node):
                                                    LOOP_QOS)
         self.create_subscription(String, 'reward/description',
                                  lambda m: self.descriptions.append(json.loads(m.data)),
-                                 DESCRIPTION_QOS)
+                                 LATCHED_QOS)
         self.reset_client = self.create_client(SetParameters, 'reward/reset')
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -197,7 +198,7 @@ def test_the_description_is_latched_for_late_joiners_and_names_the_mode(graph, r
     late = Node('late_joiner', context=rclpy_context, namespace=namespace)
     seen: list[dict] = []
     late.create_subscription(String, 'reward/description',
-                             lambda m: seen.append(json.loads(m.data)), DESCRIPTION_QOS)
+                             lambda m: seen.append(json.loads(m.data)), LATCHED_QOS)
     g.executor.add_node(late)
     try:
         g.wait_until(lambda: seen, 'the latched description')

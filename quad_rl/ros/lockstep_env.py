@@ -3,10 +3,7 @@ state and returns when the next state and its reward have arrived, never an olde
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import os
-import signal
 import time
 from pathlib import Path
 
@@ -14,11 +11,9 @@ import gymnasium as gym
 import numpy as np
 import rclpy
 from nav_msgs.msg import Odometry
-from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.duration import Duration
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -27,20 +22,14 @@ from quad_rl.bags import episode_end_record
 from quad_rl.disturbance_params import flatten_parameters
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
-from quad_rl.processes import (NODE_LOSS_POLICIES, NodeLost, node_processes, ros_environment,
-                               start_node_process)
+from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import RewardConfig
-from quad_rl.ros.graph import node_executable, params_args
-from quad_rl.ros.nodes.disturbance import DisturbanceNode
-from quad_rl.ros.nodes.reward import RewardNode, reward_values
-from quad_rl.ros.nodes.simulator import SimulatorNode
-from quad_rl.ros.protocol import (LOOP_QOS, env_namespace, odometry_to_state, parameter,
-                                  rotor_message, stamp_ns)
+from quad_rl.ros.peers import Peers
+from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
+                                  LockstepClient, env_namespace, odometry_to_state,
+                                  reward_values, stamp_ns)
 from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
-
-GRAPH_MODES = ('composed', 'processes', 'external')
-PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
 
 
 class LockstepHoverEnv(gym.Env):
@@ -71,8 +60,6 @@ class LockstepHoverEnv(gym.Env):
                  step_timeout_s: float = 1.5, log_dir=None, disturbance: dict | None = None,
                  on_node_loss: str = 'stop', node_wait_s: float = 30.0):
         super().__init__()
-        if mode not in GRAPH_MODES:
-            raise ValueError(f'mode={mode!r} is invalid: expected one of {GRAPH_MODES}')
         if on_node_loss not in NODE_LOSS_POLICIES:
             raise ValueError(f'on_node_loss={on_node_loss!r} is invalid: expected one of '
                              f'{NODE_LOSS_POLICIES}')
@@ -91,7 +78,7 @@ class LockstepHoverEnv(gym.Env):
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space
         self.step_timeout_s = step_timeout_s
-        self._stack = contextlib.ExitStack()
+        self.node = None
         self._own_context = context is None
         if context is None:
             context = rclpy.Context()
@@ -101,41 +88,15 @@ class LockstepHoverEnv(gym.Env):
         self.node = Node('learner', context=context, **ns)
         self.executor = EventsExecutor(context=context)
         self.executor.add_node(self.node)
-        self._peers = []
-        # graph 'processes': the live peer processes this env started and watches, and the
-        # command lines that started them (a restart uses the same), by node name
-        self.peer_processes: dict[str, object] = {}
-        self.peer_commands: dict[str, list[str]] = {}
         sim_params = {f.name: getattr(self.sim_cfg, f.name)
                       for f in dataclasses.fields(SimConfig)}
         sim_params['wait_for_disturbance'] = bool(disturbance)
-        peers = [('simulator', sim_params), ('reward', dataclasses.asdict(self.reward_cfg))]
+        params = {'simulator': sim_params, 'reward': dataclasses.asdict(self.reward_cfg)}
         if disturbance:
-            peers.append(('disturbance', dict(flatten_parameters(disturbance),
-                                              ctrl_freq_hz=self.sim_cfg.ctrl_freq_hz,
-                                              pyb_freq_hz=self.sim_cfg.pyb_freq_hz)))
-        if mode == 'composed':
-            for name, params in peers:
-                peer = PEER_NODES[name](context=context, parameter_overrides=[
-                    Parameter(k, value=v) for k, v in params.items()], **ns)
-                self._peers.append(peer)
-                self.executor.add_node(peer)
-        elif mode == 'processes':
-            self.peer_commands = {name: [str(node_executable(name))] + params_args(
-                overrides=params, namespace=namespace) for name, params in peers}
-            self._proc_env = ros_environment(int(context.get_domain_id()))
-            self._log_dir = log_dir
-            self._procs = self._stack.enter_context(node_processes(
-                list(self.peer_commands.values()), self._proc_env, log_dir))
-            self.peer_processes = dict(zip(self.peer_commands, self._procs))
-        # Fully qualified peer names (for the log) and their liveness probes: every rclpy
-        # node serves get_parameters, and a dead one cannot answer.
-        prefix = self.node.get_namespace().rstrip('/')
-        self.peer_names = {name: f'{prefix}/{name}' for name, _ in peers}
-        self._probes = {name: self.node.create_client(GetParameters, f'{fqn}/get_parameters')
-                        for name, fqn in self.peer_names.items()}
-        self._lost: list[str] = []
-        self._lost_at = 0.0
+            params['disturbance'] = dict(flatten_parameters(disturbance),
+                                         ctrl_freq_hz=self.sim_cfg.ctrl_freq_hz,
+                                         pyb_freq_hz=self.sim_cfg.pyb_freq_hz)
+        self.peers = Peers(self.node, params, mode, self.executor, log_dir)
         self._continue_graph = False
         self._episode_start_ns: int | None = None
         self._last_obs = self._last_info = None
@@ -145,37 +106,31 @@ class LockstepHoverEnv(gym.Env):
         self._reward_msgs: dict[int, JointState] = {}
         self._last_ns = -1
         self._waiting: Future | None = None
-        self._cmd = rotor_message(np.zeros(4), Odometry().header.stamp)
-        self._cmd_pub = self.node.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
-        self._episode_pub = self.node.create_publisher(String, 'episode', LOOP_QOS)
-        self._odom_sub = self.node.create_subscription(Odometry, 'odom', self._on_odom,
-                                                       LOOP_QOS)
-        self._reward_sub = self.node.create_subscription(JointState, 'reward', self._on_reward,
-                                                         LOOP_QOS)
-        self._sim_reset = self.node.create_client(SetParameters, 'reset')
-        self._reward_reset = self.node.create_client(SetParameters, 'reward/reset')
-        self._disturbance_reset = (self.node.create_client(SetParameters, 'disturbance/reset')
-                                   if disturbance else None)
+        self._episode_pub = self.node.create_publisher(String, EPISODE, LOOP_QOS)
+        self.client = LockstepClient(
+            self.node, self._on_odom, self._on_reward,
+            peer_resets=[REWARD_RESET] + ([DISTURBANCE_RESET] if disturbance else []),
+            answer_s=self.answer_timeout_s)
         self._episode = -1
         self._steps = 0
         self._wait_for_peers(peer_timeout_s)
 
+    @property
+    def peer_processes(self) -> dict:
+        """The live peer processes this env started (graph processes), by node name."""
+        return self.peers.processes
+
+    @property
+    def peer_commands(self) -> dict:
+        """The command lines that started them (a restart uses the same), by node name."""
+        return self.peers.commands
+
     # -- plumbing ------------------------------------------------------------------
 
     def _wait_for_peers(self, timeout_s: float) -> None:
-        checks = (('simulator odom publisher', lambda: self._odom_sub.get_publisher_count()),
-                  ('simulator rotor_cmd subscriber',
-                   lambda: self._cmd_pub.get_subscription_count()),
-                  ('simulator reset service', self._sim_reset.service_is_ready),
-                  ('reward node reward publisher',
-                   lambda: self._reward_sub.get_publisher_count()),
-                  ('reward node reward/reset service', self._reward_reset.service_is_ready))
-        if self._disturbance_reset is not None:
-            checks += (('disturbance node disturbance/reset service',
-                        self._disturbance_reset.service_is_ready),)
         deadline = time.monotonic() + timeout_s
         while True:
-            missing = [name for name, ok in checks if not ok()]
+            missing = self.client.missing()
             if not missing:
                 return
             if time.monotonic() > deadline:
@@ -217,13 +172,16 @@ class LockstepHoverEnv(gym.Env):
                 and stamp_ns(self._state_msg.header.stamp) in self._reward_msgs):
             self._waiting.set_result(True)
 
-    def _wait(self, future: Future, what, resend=None, busy_s: float = 0.0) -> None:
+    def _wait(self, future: Future, what, resend=None, busy_s: float = 0.0,
+              timeout_s: float | None = None) -> None:
         """Spin until ``future`` is done. A third of ``step_timeout_s`` without it, call
         ``resend`` (the simulator steps once per stamp, so a repeated command is harmless) and
         probe the peers; a peer whose process has exited, or that has not answered its probe
         by ``step_timeout_s`` (plus ``busy_s``, for a peer that may be inside a callback that
         long), is lost (NodeLost). ``what`` (a string or a function giving one) names what is
-        awaited, for the messages."""
+        awaited, for the messages; with every peer answering, no answer within ``timeout_s``
+        (default ``answer_timeout_s``) is a TimeoutError."""
+        timeout_s = self.answer_timeout_s if timeout_s is None else timeout_s
         start = time.monotonic()
         period = self.step_timeout_s / 3
         next_check = start + period
@@ -234,58 +192,31 @@ class LockstepHoverEnv(gym.Env):
                     raise KeyboardInterrupt
                 now = time.monotonic()
                 if now - start > 0.1:  # never on the fast path of a step
-                    self._check_children(what)
+                    self.peers.check_processes(_text(what))
                 if now >= next_check:
                     next_check = now + period
                     if resend is not None:
                         resend()
                     if probes is None:
-                        probes, probed_at = self._send_probes(self._probes), now
+                        probes, probed_at = self.peers.probe(self.peers.names), now
                 if probes is not None:
                     if all(f.done() for f in probes.values()):
                         probes = None
                     elif now - probed_at >= self.step_timeout_s - period + busy_s:
                         quiet = [name for name, f in probes.items() if not f.done()]
-                        raise self._node_lost(
+                        raise self.peers.lose(
                             quiet, f'it did not answer a probe within '
                             f'{now - probed_at:.1f} s while the env waited '
                             f'{now - start:.1f} s for {_text(what)}')
-                if now > start + self.answer_timeout_s:
-                    raise TimeoutError(f'{_text(what)} did not arrive within '
-                                       f'{self.answer_timeout_s:g} s, although every peer '
-                                       'answers its probes')
+                if now > start + timeout_s:
+                    raise TimeoutError(f'{_text(what)} did not arrive within {timeout_s:g} s, '
+                                       'although every peer answers its probes')
                 self._spin(future, 0.05)
         finally:
             if probes is not None:
-                self._drop_probes(probes)
+                self.peers.drop(probes)
 
     # -- node faults -----------------------------------------------------------------
-
-    def _send_probes(self, names) -> dict[str, Future]:
-        return {name: self._probes[name].call_async(GetParameters.Request())
-                for name in names}
-
-    def _drop_probes(self, probes: dict[str, Future]) -> None:
-        for name, f in probes.items():
-            if not f.done():
-                self._probes[name].remove_pending_request(f)
-
-    def _node_lost(self, names, detail: str) -> NodeLost:
-        """Remember the lost peers (short names) and return the error naming them."""
-        self._lost = sorted(set(self._lost) | set(names))
-        self._lost_at = time.monotonic()
-        return NodeLost([self.peer_names[n] for n in names], detail)
-
-    def _check_children(self, what) -> None:
-        """NodeLost for processes of this env that have exited."""
-        gone = {name: proc.returncode for name, proc in self.peer_processes.items()
-                if proc.poll() is not None}
-        if gone:
-            for name in gone:
-                del self.peer_processes[name]
-            status = ', '.join(str(s) for s in gone.values())
-            raise self._node_lost(list(gone), f'its process exited (status {status}) while '
-                                  f'the env waited for {_text(what)}')
 
     def _awaited(self) -> str:
         """What the step waits for that has not come: the state, or its reward."""
@@ -305,62 +236,6 @@ class LockstepHoverEnv(gym.Env):
         self._episode_start_ns = None
         self._end_records = True
 
-    def _restart_children(self, names) -> None:
-        """on_node_loss=restart: start again (same command) the lost processes this env
-        started, first killing any that still runs."""
-        for name in names:
-            if name not in self.peer_commands:
-                continue  # not ours: someone else restarts it
-            old = self.peer_processes.pop(name, None)
-            if old is not None and old.poll() is None:
-                os.killpg(old.pid, signal.SIGKILL)
-                old.wait()
-            proc = start_node_process(self.peer_commands[name], self._proc_env, self._log_dir,
-                                      append=True)
-            self._procs.append(proc)  # node_processes stops it with the others
-            self.peer_processes[name] = proc
-            self.node.get_logger().info(f'restarted {self.peer_names[name]} (pid {proc.pid})')
-
-    def _await_return(self) -> None:
-        """Wait up to node_wait_s (from the loss) for every lost peer to answer a probe
-        again; NodeLost if one does not."""
-        names, log = list(self._lost), self.node.get_logger()
-        if self.on_node_loss == 'restart':
-            self._restart_children(names)
-            restarted = {n: self.peer_processes[n] for n in names if n in self.peer_processes}
-        else:
-            restarted = {}
-        deadline = self._lost_at + self.node_wait_s
-        pending = set(names)
-        while pending:
-            if not self.context.ok():
-                raise KeyboardInterrupt
-            for name, proc in restarted.items():
-                if proc.poll() is not None:
-                    self.peer_processes.pop(name, None)
-                    raise NodeLost([self.peer_names[name]], f'restarted, but its process '
-                                   f'exited again (status {proc.returncode})')
-            probes = self._send_probes(sorted(pending))
-            round_end = min(time.monotonic() + 0.5, deadline)
-            while (time.monotonic() < round_end
-                   and not all(f.done() for f in probes.values())):
-                self._spin(Future(), 0.05)
-            pending -= {name for name, f in probes.items() if f.done()}
-            self._drop_probes(probes)
-            if pending and time.monotonic() >= deadline:
-                raise NodeLost([self.peer_names[n] for n in sorted(pending)],
-                               f'it did not come back within node_wait_s={self.node_wait_s:g} '
-                               f's (on_node_loss={self.on_node_loss})')
-        # It answers: give discovery between it and the other peers a moment to settle.
-        settle = time.monotonic() + 0.5
-        while time.monotonic() < settle:
-            self._spin(Future(), 0.05)
-        log.info(f'{", ".join(self.peer_names[n] for n in names)} answers again after '
-                 f'{time.monotonic() - self._lost_at:.1f} s: a new episode starts')
-        if 'simulator' in names:
-            self._continue_graph = True  # its sim time and episode numbers start over
-        self._lost = []
-
     def _next_state(self, resend=None):
         """Wait for the first state newer than the last one and its reward."""
         self._waiting = Future()
@@ -374,27 +249,6 @@ class LockstepHoverEnv(gym.Env):
             del self._reward_msgs[old]
         return msg, odometry_to_state(msg), reward
 
-    def _call_reset(self, client, params: list, attempts: int = 3) -> None:
-        """Call a reset service, asking again when no answer comes: Fast DDS can drop the
-        answer to a client whose response reader it has not matched yet."""
-        for attempt in range(1, attempts + 1):
-            future = client.call_async(SetParameters.Request(parameters=params))
-            try:
-                # A reset callback may wait up to 2 s for its publishers to be matched
-                # (wait_for_known_subscribers), deaf to probes meanwhile.
-                self._wait(future, f'the answer of {client.srv_name}', busy_s=2.0)
-                break
-            except TimeoutError:
-                client.remove_pending_request(future)
-                if attempt == attempts:
-                    raise
-            except BaseException:
-                client.remove_pending_request(future)
-                raise
-        result = future.result().results[0]
-        if not result.successful:
-            raise RuntimeError(f'{client.srv_name} refused the reset: {result.reason}')
-
     # -- gymnasium -----------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -404,10 +258,14 @@ class LockstepHoverEnv(gym.Env):
         sim_seed = int(self.np_random.integers(2**31))
         self._episode += 1
         for attempt in range(3):
-            if self._lost:  # on_node_loss wait or restart: the lost node must answer again
-                self._await_return()
+            if self.peers.lost:  # on_node_loss wait or restart: the lost node must answer
+                back = self.peers.await_return(self.on_node_loss, self.node_wait_s,
+                                               lambda t: self._spin(Future(), t),
+                                               self.context.ok)
+                # A restarted simulator's sim time and episode numbers start over.
+                self._continue_graph = 'simulator' in back
             try:
-                self._check_children('the reset')
+                self.peers.check_processes('the reset')
                 state = self._reset_graph(start, sim_seed)
                 break
             except NodeLost as exc:
@@ -430,21 +288,28 @@ class LockstepHoverEnv(gym.Env):
     def _reset_graph(self, start, sim_seed: int):
         """The reset protocol: reward and disturbance nodes, then the simulator, whose first
         state (and its reward) starts the episode."""
-        wait_for_known_subscribers(self.node, (self._cmd_pub,))
-        episode = [parameter('seed', sim_seed), parameter('episode', self._episode)]
+        wait_for_known_subscribers(self.node, (self.client.cmd_pub,))
         # The newest sim time seen: a restarted simulator continues past it.
         seen = max([self._last_ns, 0] + ([stamp_ns(self._state_msg.header.stamp)]
                                          if self._state_msg is not None else []))
         self._state_msg = None
         self._reward_msgs.clear()
         self._episode_start_ns = None
-        self._call_reset(self._reward_reset, episode)
-        if self._disturbance_reset is not None:
-            self._call_reset(self._disturbance_reset, episode)
-        sim = [parameter('seed', sim_seed), parameter('position_m', start.tolist())]
+        sim = {'seed': sim_seed, 'position_m': start.tolist()}
         if self._continue_graph:
-            sim += [parameter('after_stamp_ns', seen), parameter('episode_number', self._episode)]
-        self._call_reset(self._sim_reset, sim)
+            sim.update(after_stamp_ns=seen, episode_number=self._episode)
+        calls = 1 + len(self.client.peer_resets)
+        done = self.client.reset({'seed': sim_seed, 'episode': self._episode}, sim)
+        try:
+            # A reset callback may wait up to 2 s for its publishers to be matched
+            # (wait_for_known_subscribers), deaf to probes meanwhile; each call may be made
+            # three times (LockstepClient).
+            self._wait(done, 'the answers of the reset services', busy_s=2.0,
+                       timeout_s=calls * 3 * self.answer_timeout_s + 1.0)
+        finally:
+            if not done.done():
+                self.client.cancel()
+        done.result()
         self._msg, state, _ = self._next_state()
         self._continue_graph = False
         self._episode_start_ns = self._last_ns
@@ -454,14 +319,12 @@ class LockstepHoverEnv(gym.Env):
         if not np.all(np.isfinite(action)):
             raise ValueError(f'action={np.asarray(action).tolist()} is invalid: expected '
                              'finite numbers in [-1, 1]')
-        if self._lost:
+        if self.peers.lost:
             raise RuntimeError('the episode was cut short (a node went quiet): call reset()')
-        cmd = rotor_message(self.task.rotor_speeds_rad_s(action), self._msg.header.stamp,
-                            self._cmd)
-        self._cmd_pub.publish(cmd)
+        cmd = self.client.command(self.task.rotor_speeds_rad_s(action), self._msg.header.stamp)
         try:
             self._msg, state, reward = self._next_state(
-                resend=lambda: self._cmd_pub.publish(cmd))
+                resend=lambda: self.client.cmd_pub.publish(cmd))
         except NodeLost as exc:
             return self._cut_short(exc)
         self._steps += 1
@@ -492,11 +355,8 @@ class LockstepHoverEnv(gym.Env):
             # its heartbeat period, so this may take the whole second).
             self._episode_pub.wait_for_all_acked(Duration(seconds=1.0))
             self._end_records = False
-        for peer in self._peers:
-            peer.destroy_node()
-        self._peers = []
-        self._stack.close()
         if self.node is not None:
+            self.peers.close()
             self.executor.shutdown()
             self.node.destroy_node()
             self.node = None

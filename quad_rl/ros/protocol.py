@@ -1,36 +1,72 @@
-"""The wire protocol of the lockstep graph, in one place: topic names, QoS profiles, message <->
-core conversions, the reward record's schema, reset requests, and the learner-side client of
-the protocol that the controller node and the graph env share."""
+"""The wire protocol of the lockstep graph, in one place: topic and service names, QoS
+profiles, message <-> core conversions, the reward record's schema, reset requests, and the
+learner-side client of the protocol (:class:`LockstepClient`) that the controller node and the
+graph env share. docs/design.md §2 describes the protocol, §3 its topics."""
 
 from __future__ import annotations
 
 import math
+import time
+from typing import Callable, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
+from quad_rl.config import ConfigError
 from quad_rl.physics import QuadState
+from quad_rl.reward import NUM_EVALUATORS, RewardOutput
+
+# -- names (relative to the graph's namespace, except /clock) -----------------------------
+
+ODOM = 'odom'
+ROTOR_CMD = 'rotor_cmd'
+ROTOR_SPEED = 'rotor_speed'
+REWARD = 'reward'
+REWARD_DESCRIPTION = 'reward/description'
+EPISODE = 'episode'
+WRENCH = 'disturbance/wrench'
+WIND = 'disturbance/wind'
+CLOCK = '/clock'
+RECORDER_MATCHED = 'recorder/matched'
+SIM_RESET = 'reset'
+REWARD_RESET = 'reward/reset'
+DISTURBANCE_RESET = 'disturbance/reset'
 
 ROTOR_NAMES = [f'rotor_{i}' for i in range(4)]
+# The reward record: the training reward, D_t, each evaluator's Q and its weight, in order.
+REWARD_NAMES = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]
+                + [f'weight_{i}' for i in range(NUM_EVALUATORS)])
 
-# QoS of the lockstep loop: reliable and volatile, so no step is dropped and a late joiner
-# never sees an old step. The loop itself has one step in flight; the depth of 100 is for
-# observers (recorders, monitors) that fall behind for a moment, which a keep-last writer
-# would otherwise overwrite before they take them.
+# -- QoS ----------------------------------------------------------------------------------
+
+# The lockstep loop: reliable and volatile, so no step is dropped and a late joiner never
+# sees an old step. The loop itself has one step in flight; the depth of 100 is for observers
+# (recorders, monitors) that fall behind for a moment, which a keep-last writer would
+# otherwise overwrite before they take them.
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+# Latched state (the reward's description, who the recorder matched): a node that joins later
+# still gets the last one.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def env_namespace(index: int) -> str:
     """The namespace of the index-th env's simulator/reward(/disturbance) nodes."""
     return f'/quad_{index}'
 
+
+# -- conversions --------------------------------------------------------------------------
 
 def ticks_to_stamp(tick: int, freq_hz: int, stamp: Time | None = None) -> Time:
     """Sim time of physics tick ``tick`` as a ROS time, exact in integer nanoseconds."""
@@ -149,3 +185,193 @@ def parameter_value(param: Parameter):
     """The Python value of a typed rcl_interfaces Parameter."""
     value = parameter_value_to_python(param.value)
     return list(value) if not isinstance(value, (bool, int, float, str, type(None))) else value
+
+
+def reward_message(out: RewardOutput, stamp, msg: JointState | None = None) -> JointState:
+    """One reward step as the ``reward`` topic's JointState: REWARD_NAMES in ``name``, the
+    values in that order in ``position``."""
+    msg = msg or JointState(name=list(REWARD_NAMES))
+    msg.header.stamp = stamp
+    msg.position = [float(out.reward), float(out.env_reward), *out.q_values.tolist(),
+                    *out.weights.tolist()]
+    return msg
+
+
+def reward_values(msg: JointState) -> dict[str, float]:
+    """The named values of a ``reward`` message, or a one-line ValueError."""
+    if list(msg.name) != REWARD_NAMES or len(msg.position) != len(REWARD_NAMES):
+        raise ValueError(f'reward message names {list(msg.name)} with {len(msg.position)} '
+                         f'values are invalid: expected {REWARD_NAMES}')
+    return dict(zip(REWARD_NAMES, msg.position))
+
+
+# -- reset requests -----------------------------------------------------------------------
+# A reset is an rcl_interfaces/srv/SetParameters call whose parameters are the reset's
+# fields: every node takes the episode fields; the simulator also the start and, restarted
+# in a running graph, the continue fields.
+
+EPISODE_FIELDS = ('seed', 'episode')
+START_FIELDS = ('position_m', 'rpy_rad', 'velocity_mps', 'angular_velocity_rad_s')
+CONTINUE_FIELDS = ('after_stamp_ns', 'episode_number')
+
+
+def reset_request(**fields) -> SetParameters.Request:
+    return SetParameters.Request(parameters=[parameter(k, v) for k, v in fields.items()])
+
+
+def parse_reset(request, counts: Sequence[str], vectors: Sequence[str] = ()) -> dict:
+    """The fields of a reset request: ``counts`` must be integers >= 0; ``vectors`` are
+    passed on for the core to check. A one-line ConfigError names an unknown or bad field."""
+    values = {}
+    for param in request.parameters:
+        value = parameter_value(param)
+        if param.name not in counts and param.name not in vectors:
+            raise ConfigError(f'reset parameter {param.name!r} is unknown: expected one of '
+                              f'{", ".join((*counts, *vectors))}')
+        if param.name in counts and (not isinstance(value, int) or isinstance(value, bool)
+                                     or value < 0):
+            raise ConfigError(f'reset parameter {param.name}={value!r} is invalid: expected '
+                              'an integer >= 0')
+        values[param.name] = value
+    return values
+
+
+def answer_reset(node: Node, response, error: Exception | None = None):
+    """Fill a reset's response: success, or the one-line reason (also logged)."""
+    result = SetParametersResult(successful=error is None)
+    if error is not None:
+        result.reason = str(error)
+        node.get_logger().error(f'reset rejected: {error}')
+    response.results = [result]
+    return response
+
+
+# -- the learner's side ---------------------------------------------------------------------
+
+class ResetCall:
+    """One reset service call and its retries: Fast DDS can drop the answer to a client whose
+    response reader it has not matched yet, so a call with no answer after ``answer_s`` is
+    made again, ``attempts`` times in all. ``future`` ends with the result
+    (SetParametersResult), or a TimeoutError when no attempt was answered."""
+
+    def __init__(self, node: Node, client, request, answer_s: float, attempts: int):
+        self.client, self.request = client, request
+        self.answer_s, self.attempts_left = answer_s, attempts
+        self.future = Future()
+        self._call = None
+        self._timer = node.create_timer(min(0.05, answer_s), self._check)
+        self._node = node
+        self._send()
+
+    def _send(self) -> None:
+        self.attempts_left -= 1
+        self._sent_at = time.monotonic()
+        self._call = self.client.call_async(self.request)
+        self._call.add_done_callback(self._answered)
+
+    def _answered(self, call) -> None:
+        if call is self._call and not call.cancelled() and not self.future.done():
+            self._stop()
+            self.future.set_result(call.result().results[0])
+
+    def _check(self) -> None:
+        if self.future.done() or time.monotonic() - self._sent_at < self.answer_s:
+            return
+        self.client.remove_pending_request(self._call)
+        if self.attempts_left > 0:
+            self._node.get_logger().warning(f'{self.client.srv_name} did not answer within '
+                                            f'{self.answer_s:g} s: asking again')
+            self._send()
+        else:
+            self._stop()
+            self.future.set_exception(TimeoutError(f'{self.client.srv_name} did not answer '
+                                                   'the reset'))
+
+    def cancel(self) -> None:
+        if self._call is not None and not self._call.done():
+            self.client.remove_pending_request(self._call)
+        self._stop()
+
+    def _stop(self) -> None:
+        if self._timer is not None:
+            self._node.destroy_timer(self._timer)
+            self._timer = None
+
+
+class LockstepClient:
+    """The learner's side of the lockstep protocol, shared by the controller node and the graph
+    env: the rotor_cmd publisher, the odom (and reward) subscriptions, and the reset clients.
+    :meth:`missing` names the endpoints not matched yet; :meth:`reset` resets the peers
+    (``peer_resets``, in order) before the simulator, whose first state starts the episode;
+    :meth:`command` answers a state with rotor speeds stamped with that state's time."""
+
+    def __init__(self, node: Node, on_odom: Callable, on_reward: Callable | None = None,
+                 peer_resets: Sequence[str] = (), command_subscribers: int = 1,
+                 answer_s: float = 3.0, attempts: int = 3):
+        self.node = node
+        self.command_subscribers = command_subscribers
+        self.answer_s, self.attempts = answer_s, attempts
+        self.cmd_pub = node.create_publisher(JointState, ROTOR_CMD, LOOP_QOS)
+        self.odom_sub = node.create_subscription(Odometry, ODOM, on_odom, LOOP_QOS)
+        self.reward_sub = (None if on_reward is None else
+                           node.create_subscription(JointState, REWARD, on_reward, LOOP_QOS))
+        self.sim_reset = node.create_client(SetParameters, SIM_RESET)
+        self.peer_resets = [node.create_client(SetParameters, name) for name in peer_resets]
+        self._cmd = rotor_message(np.zeros(4), Time())
+        self._calls: list[ResetCall] = []
+
+    def missing(self) -> list[str]:
+        """What the graph does not offer yet, for a one-line error."""
+        checks = [('simulator odom publisher', self.odom_sub.get_publisher_count() > 0),
+                  ('simulator rotor_cmd subscriber(s)',
+                   self.cmd_pub.get_subscription_count() >= self.command_subscribers),
+                  ('simulator reset service', self.sim_reset.service_is_ready())]
+        if self.reward_sub is not None:
+            checks.append(('reward node reward publisher',
+                           self.reward_sub.get_publisher_count() > 0))
+        checks += [(f'{c.srv_name} service', c.service_is_ready()) for c in self.peer_resets]
+        return [name for name, ok in checks if not ok]
+
+    def reset(self, peer_fields: dict, sim_fields: dict) -> Future:
+        """Reset the peers one after the other, then the simulator; the future ends with None
+        once all have accepted, or with a RuntimeError naming a refusal (or the TimeoutError
+        of a call nobody answered). Call it only after the command's known subscribers are
+        matched (``wait_for_known_subscribers``), so an observer gets the episode whole."""
+        done = Future()
+        steps = [(c, reset_request(**peer_fields)) for c in self.peer_resets]
+        steps.append((self.sim_reset, reset_request(**sim_fields)))
+
+        def next_call(index: int) -> None:
+            client, request = steps[index]
+            call = ResetCall(self.node, client, request, self.answer_s, self.attempts)
+            self._calls = [call]
+
+            def answered(future) -> None:
+                if done.done():
+                    return
+                error = future.exception()
+                if error is not None:
+                    done.set_exception(error)
+                elif not future.result().successful:
+                    done.set_exception(RuntimeError(f'{client.srv_name} refused the reset: '
+                                                    f'{future.result().reason}'))
+                elif index + 1 < len(steps):
+                    next_call(index + 1)
+                else:
+                    done.set_result(None)
+            call.future.add_done_callback(answered)
+        next_call(0)
+        return done
+
+    def cancel(self) -> None:
+        """Give up a reset in progress (its calls get no more retries)."""
+        for call in self._calls:
+            call.cancel()
+        self._calls = []
+
+    def command(self, rad_s, stamp: Time) -> JointState:
+        """Publish the rotor speeds (rad/s) for the state stamped ``stamp``; returns the
+        message (re-publish it to re-send the command)."""
+        msg = rotor_message(rad_s, stamp, self._cmd)
+        self.cmd_pub.publish(msg)
+        return msg

@@ -8,21 +8,22 @@ import sys
 import time
 
 from nav_msgs.msg import Odometry
-from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rclpy.task import Future
-from sensor_msgs.msg import JointState
 
 from quad_rl.config import field, require
-from quad_rl.ros.protocol import LOOP_QOS, odometry_to_state, parameter, rotor_message, stamp_ns
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
+from quad_rl.pilot import PolicyPilot
+from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
+                                  odometry_to_state, stamp_ns)
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
-# The vehicle constants the controller's model needs, declared from SimConfig.
+# A reset call with no answer after RESET_ANSWER_S s is made again, RESET_ATTEMPTS in all.
 RESET_ANSWER_S = 3.0
 RESET_ATTEMPTS = 3
+# The vehicle constants the controller's model needs, declared from SimConfig.
 VEHICLE_PARAMS = ('mass_kg', 'kf', 'gravity_mps2', 'pyb_freq_hz', 'ctrl_freq_hz')
 
 
@@ -54,8 +55,9 @@ class EpisodeConfig:
 
 class ControllerNode(Node):
     """Waits until the simulator's odom, rotor_cmd and reset endpoints are matched, then for
-    each episode: resets the controller, calls ``reset`` and answers every new state on
-    ``odom`` with a rotor command stamped with that state's time."""
+    each episode: resets the controller, resets the peers and the simulator
+    (:class:`LockstepClient`) and answers every new state on ``odom`` with a rotor command
+    stamped with that state's time."""
 
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
@@ -64,7 +66,6 @@ class ControllerNode(Node):
         self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
         reject_unknown_parameters(self)
         if self.episode_cfg.policy_run:
-            from quad_rl.pilot import PolicyPilot
             self.pilot = PolicyPilot(self.episode_cfg.policy_run)
             self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
                                    f'{self.episode_cfg.policy_run}')
@@ -76,25 +77,17 @@ class ControllerNode(Node):
         self._steps = 0
         self._last_stamp = -1
         self._active = False
-        self._cmd = rotor_message([0.0] * 4, Odometry().header.stamp)
-        self._cmd_pub = self.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
-        self._reset_client = self.create_client(SetParameters, 'reset')
         # Peers reset before the simulator, so they see its initial state as the new episode's.
-        self._peer_resets = [self.create_client(SetParameters, name) for name, on in (
-            ('disturbance/reset', self.episode_cfg.reset_disturbance),
-            ('reward/reset', self.episode_cfg.reset_reward)) if on]
+        peers = [name for name, on in ((DISTURBANCE_RESET, self.episode_cfg.reset_disturbance),
+                                       (REWARD_RESET, self.episode_cfg.reset_reward)) if on]
+        self.client = LockstepClient(self, self._on_odom, peer_resets=peers,
+                                     command_subscribers=self.episode_cfg.command_subscribers,
+                                     answer_s=RESET_ANSWER_S, attempts=RESET_ATTEMPTS)
         self._started = time.monotonic()
         self._peer_timer = self.create_timer(0.02, self._wait_for_peers)
 
     def _wait_for_peers(self) -> None:
-        missing = [what for what, ok in (
-            ('odom publisher', self._odom_sub.get_publisher_count() > 0),
-            ('rotor_cmd subscriber(s)', self._cmd_pub.get_subscription_count()
-             >= self.episode_cfg.command_subscribers),
-            ('reset service', self._reset_client.service_is_ready()),
-            *((f'{c.srv_name} service', c.service_is_ready()) for c in self._peer_resets))
-            if not ok]
+        missing = self.client.missing()
         if not missing:
             self._peer_timer.cancel()
             self._start_episode()
@@ -107,48 +100,20 @@ class ControllerNode(Node):
             self._finish(1)
 
     def _start_episode(self) -> None:
-        wait_for_known_subscribers(self, (self._cmd_pub,))
+        wait_for_known_subscribers(self, (self.client.cmd_pub,))
         self.pilot.reset()
         self._steps = 0
-        self._reset_next(list(self._peer_resets) + [self._reset_client])
+        # Active before the simulator answers: its initial state may come first.
+        self._active = True
+        fields = {'seed': self.episode_cfg.seed, 'episode': self._episode}
+        self.client.reset(fields, fields).add_done_callback(self._on_reset_done)
 
-    def _reset_next(self, clients: list, attempt: int = 1) -> None:
-        """Call the reset services one after the other, the simulator's last. A call that
-        gets no answer within RESET_ANSWER_S is made again: Fast DDS can drop the answer to a
-        client whose response reader it has not matched yet."""
-        client = clients[0]
-        request = SetParameters.Request(parameters=[
-            parameter('seed', self.episode_cfg.seed), parameter('episode', self._episode)])
-        if len(clients) == 1:
-            self._active = True
-        future = client.call_async(request)
-        future.add_done_callback(lambda f: self._on_reset_done(f, client.srv_name, clients[1:]))
-
-        def check() -> None:
-            timer.cancel()
-            self.destroy_timer(timer)
-            if future.done():
-                return
-            client.remove_pending_request(future)
-            if attempt >= RESET_ATTEMPTS:
-                self.get_logger().error(f'{client.srv_name} did not answer {attempt} resets')
-                self._finish(1)
-                return
-            self.get_logger().warning(f'{client.srv_name} did not answer within '
-                                      f'{RESET_ANSWER_S} s: asking again')
-            self._reset_next(clients, attempt + 1)
-        timer = self.create_timer(RESET_ANSWER_S, check)
-
-    def _on_reset_done(self, future, name: str, rest: list) -> None:
-        if future.cancelled():
-            return
-        result = future.result().results[0]
-        if not result.successful:
+    def _on_reset_done(self, future) -> None:
+        error = future.exception()
+        if error is not None:
             self._active = False
-            self.get_logger().error(f'{name} refused the reset: {result.reason}')
+            self.get_logger().error(str(error))
             self._finish(1)
-        elif rest:
-            self._reset_next(rest)
 
     def _on_odom(self, msg: Odometry) -> None:
         t = stamp_ns(msg.header.stamp)
@@ -159,7 +124,7 @@ class ControllerNode(Node):
             self._end_episode(msg)
             return
         rad_s = self.pilot.compute(odometry_to_state(msg))
-        self._cmd_pub.publish(rotor_message(rad_s, msg.header.stamp, self._cmd))
+        self.client.command(rad_s, msg.header.stamp)
         self._steps += 1
 
     def _end_episode(self, msg: Odometry) -> None:

@@ -18,13 +18,14 @@ from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ro
                                         flatten_parameters, parse_ros_parameters)
 from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
 from quad_rl.physics import SimConfig
-from quad_rl.ros.protocol import LOOP_QOS, odometry_to_state, parameter_value, screen_odometry
+from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, ODOM, WIND, WRENCH,
+                                  answer_reset, odometry_to_state, parameter_value,
+                                  parse_reset, screen_odometry)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
 # The control period the models step by comes from the simulator's rates, declared under the
 # simulator's names so one parameter file can serve both nodes.
 RATE_PARAMS = ('pyb_freq_hz', 'ctrl_freq_hz')
-RESET_FIELDS = ('seed', 'episode')
 
 
 def _description(name: str) -> str:
@@ -83,9 +84,9 @@ class DisturbanceNode(Node):
         self._wrench.header.frame_id = 'world'
         self._wind = Vector3Stamped()
         self._wind.header.frame_id = 'world'
-        self._wrench_pub = self.create_publisher(WrenchStamped, 'disturbance/wrench', LOOP_QOS)
-        self._wind_pub = self.create_publisher(Vector3Stamped, 'disturbance/wind', LOOP_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+        self._wrench_pub = self.create_publisher(WrenchStamped, WRENCH, LOOP_QOS)
+        self._wind_pub = self.create_publisher(Vector3Stamped, WIND, LOOP_QOS)
+        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS)
         # The reset service appears only once the simulator is connected both ways: the
         # simulator publishes an episode's first state once, and waits for our answer to it.
         self._match_timer = self.create_timer(0.02, self._offer_reset)
@@ -96,7 +97,7 @@ class DisturbanceNode(Node):
                 and self._wrench_pub.get_subscription_count() > 0
                 and self._wind_pub.get_subscription_count() > 0):
             self._match_timer.cancel()
-            self.create_service(SetParameters, 'disturbance/reset', self._on_reset)
+            self.create_service(SetParameters, DISTURBANCE_RESET, self._on_reset)
 
     def _parameter_values(self) -> dict[str, Any]:
         return {name: parameter_value(p.to_parameter_msg())
@@ -122,29 +123,19 @@ class DisturbanceNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_reset(self, request, response):
-        result = SetParametersResult(successful=True)
-        response.results = [result]
-        values = {}
-        for param in request.parameters:
-            values[param.name] = parameter_value(param)
         try:
-            unknown = sorted(set(values) - set(RESET_FIELDS))
-            if unknown:
-                raise ConfigError(f'reset parameter {unknown[0]!r} is unknown: expected one of '
-                                  f'{", ".join(RESET_FIELDS)}')
-            config = self._pending[0] if self._pending else self.config
-            seed = episode_seed(values.get('seed', config.seed), values.get('episode', 0))
+            values = parse_reset(request, EPISODE_FIELDS)
         except ConfigError as exc:
-            result.successful, result.reason = False, str(exc)
-            self.get_logger().error(f'reset rejected: {exc}')
-            return response
+            return answer_reset(self, response, exc)
+        config = self._pending[0] if self._pending else self.config
+        seed = episode_seed(values.get('seed', config.seed), values.get('episode', 0))
         if self._pending is not None:
             (self.config, self.disturbance, self.dt_s), self._pending = self._pending, None
             self.get_logger().info(f'parameters changed: {self._describe()}')
         self.disturbance.reset(seed)
         self._episode_start_ns = None
         wait_for_known_subscribers(self, (self._wrench_pub, self._wind_pub))
-        return response
+        return answer_reset(self, response)
 
     def _on_odom(self, msg: Odometry) -> None:
         # Stepping the models on an old state would shift the whole series; a broken one

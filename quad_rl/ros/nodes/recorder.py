@@ -27,11 +27,8 @@ from quad_rl.bags import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYP
                           header_stamp_ns, string_data)
 from quad_rl.config import ConfigError, field, require
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.protocol import LATCHED_QOS, RECORDER_MATCHED
 from quad_rl.ros.runtime import run_node
-
-MATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclasses.dataclass
@@ -152,7 +149,7 @@ class RecorderNode(Node):
         self.create_timer(self.cfg.flush_period_s, self._flush)
         # Who is recorded, latched: a graph can wait for the recorder before it starts, since a
         # recorder that matches a publisher late misses what came before (as ros2 bag does).
-        self._matched_pub = self.create_publisher(String, 'recorder/matched', MATCHED_QOS)
+        self._matched_pub = self.create_publisher(String, RECORDER_MATCHED, LATCHED_QOS)
         self._matched: dict[str, int] | None = None
         self.create_timer(0.05, self._publish_matched)
         self.get_logger().info(f'recording {len(topics)} topics of namespaces '
@@ -234,7 +231,7 @@ def wait_for_recorder(topics, context, timeout_s: float = 20.0) -> None:
 
     def ready() -> bool:
         return all(latest.get(t, 0) > 0 for t in want)
-    node.create_subscription(String, '/recorder/matched', on_matched, MATCHED_QOS)
+    node.create_subscription(String, f'/{RECORDER_MATCHED}', on_matched, LATCHED_QOS)
     try:
         spin([node], context=context, timeout_s=timeout_s, stop=ready)
     finally:

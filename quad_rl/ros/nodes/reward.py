@@ -7,7 +7,8 @@ Interface (the contract users, the learner and the recorder rely on):
   on ``odom`` (a stamp newer than every earlier one), published after that state arrived:
 
   - ``header.stamp``: the odom's ``header.stamp`` (sim time of the step);
-  - ``name``: ``REWARD_NAMES`` = reward, env_reward, q_0..q_4, weight_0..weight_4;
+  - ``name``: ``REWARD_NAMES`` (quad_rl.ros.protocol) = reward, env_reward, q_0..q_4,
+    weight_0..weight_4;
   - ``position``: the values in that order, float64: the training reward and D_t = 2 - e_t^k
     (both in [q_min, 2]), each PID evaluator's Q_t^i (in [q_min, 2]) and the weight of each
     Q in the reward (``RewardOutput.weights``: zeros in env mode, one-hot in single_pid, 1/5 in
@@ -46,24 +47,17 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, require
 from quad_rl.files import write_atomically
-from quad_rl.ros.protocol import LOOP_QOS, parameter_value, screen_odometry
+from quad_rl.reward import MultiPidReward, RewardConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, ODOM, REWARD,
+                                  REWARD_DESCRIPTION, REWARD_NAMES, REWARD_RESET, answer_reset,
+                                  parse_reset, reward_message, screen_odometry)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
-from quad_rl.reward import NUM_EVALUATORS, MultiPidReward, RewardConfig, RewardOutput
-
-REWARD_NAMES = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]
-                + [f'weight_{i}' for i in range(NUM_EVALUATORS)])
-RESET_FIELDS = ('seed', 'episode')
-# Latched: a recorder or viewer that joins later still gets how the rewards are made.
-DESCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclasses.dataclass
@@ -78,23 +72,6 @@ class RewardNodeConfig:
     def validate(self) -> None:
         require(isinstance(self.weights_path, str), 'weights_path', self.weights_path,
                 'a file path or an empty string')
-
-
-def reward_message(out: RewardOutput, stamp, msg: JointState | None = None) -> JointState:
-    """One reward step as the ``reward`` topic's JointState (see the module docstring)."""
-    msg = msg or JointState(name=list(REWARD_NAMES))
-    msg.header.stamp = stamp
-    msg.position = [float(out.reward), float(out.env_reward), *out.q_values.tolist(),
-                    *out.weights.tolist()]
-    return msg
-
-
-def reward_values(msg: JointState) -> dict[str, float]:
-    """The named values of a ``reward`` message, or a one-line ValueError."""
-    if list(msg.name) != REWARD_NAMES or len(msg.position) != len(REWARD_NAMES):
-        raise ValueError(f'reward message names {list(msg.name)} with {len(msg.position)} '
-                         f'values are invalid: expected {REWARD_NAMES}')
-    return dict(zip(REWARD_NAMES, msg.position))
 
 
 def mode_summary(cfg: RewardConfig, node_cfg: RewardNodeConfig) -> str:
@@ -144,10 +121,9 @@ class RewardNode(Node):
         self._last_reset: dict | None = None
         self._saved = False
         self._msg = JointState(name=list(REWARD_NAMES))
-        self._reward_pub = self.create_publisher(JointState, 'reward', LOOP_QOS)
-        self._description_pub = self.create_publisher(String, 'reward/description',
-                                                      DESCRIPTION_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, LOOP_QOS)
+        self._reward_pub = self.create_publisher(JointState, REWARD, LOOP_QOS)
+        self._description_pub = self.create_publisher(String, REWARD_DESCRIPTION, LATCHED_QOS)
+        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS)
         self._reset_service = None
         self._match_timer = self.create_timer(0.02, self._offer_reset)
         self._publish_description()
@@ -214,32 +190,19 @@ class RewardNode(Node):
     def _offer_reset(self) -> None:
         if self._odom_sub.get_publisher_count() > 0:
             self._match_timer.cancel()
-            self._reset_service = self.create_service(SetParameters, 'reward/reset',
+            self._reset_service = self.create_service(SetParameters, REWARD_RESET,
                                                       self._on_reset)
 
     def _on_reset(self, request, response):
-        result = SetParametersResult(successful=True)
-        response.results = [result]
-        values = {}
-        for param in request.parameters:
-            value = parameter_value(param)
-            if param.name not in RESET_FIELDS:
-                result.successful = False
-                result.reason = (f'reset parameter {param.name!r} is unknown: expected one of '
-                                 f'{", ".join(RESET_FIELDS)}')
-            elif not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                result.successful = False
-                result.reason = (f'reset parameter {param.name}={value!r} is invalid: '
-                                 'expected an integer >= 0')
-            if not result.successful:
-                self.get_logger().error(result.reason)
-                return response
-            values[param.name] = value
+        try:
+            values = parse_reset(request, EPISODE_FIELDS)
+        except ConfigError as exc:
+            return answer_reset(self, response, exc)
         self.reward.reset()
-        self._last_reset = {name: values.get(name) for name in RESET_FIELDS}
+        self._last_reset = {name: values.get(name) for name in EPISODE_FIELDS}
         wait_for_known_subscribers(self, (self._reward_pub, self._description_pub))
         self._publish_description()
-        return response
+        return answer_reset(self, response)
 
     def _publish_description(self) -> None:
         info = self.reward.describe()

@@ -11,7 +11,6 @@ import sys
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -19,18 +18,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
-from quad_rl.ros.protocol import (OdometryWriter, parameter_value, rotor_command_from_message,
-                                  rotor_message, stamp_ns, ticks_to_stamp)
-from quad_rl.ros.params import declare_config, reject_unknown_parameters, validating_callback
-from quad_rl.ros.protocol import LOOP_QOS
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wait_until
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
-
-RESET_FIELDS = ('seed', 'episode', 'position_m', 'rpy_rad', 'velocity_mps',
-                'angular_velocity_rad_s')
-# Reset parameters about the graph rather than the start state: for a simulator restarted in
-# a running graph, whose peers only answer states newer than those they saw.
-CONTINUE_FIELDS = ('after_stamp_ns', 'episode_number')
+from quad_rl.ros.params import declare_config, reject_unknown_parameters, validating_callback
+from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS, ODOM,
+                                  ROTOR_CMD, ROTOR_SPEED, SIM_RESET, START_FIELDS, WIND, WRENCH,
+                                  OdometryWriter, answer_reset, parse_reset,
+                                  rotor_command_from_message, rotor_message, stamp_ns,
+                                  ticks_to_stamp)
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wait_until
 
 
 @dataclasses.dataclass
@@ -81,21 +76,21 @@ class SimulatorNode(Node):
         self._wrench: dict[int, WrenchStamped] = {}
         self._wind: dict[int, Vector3Stamped] = {}
 
-        self._odom_pub = self.create_publisher(Odometry, 'odom', LOOP_QOS)
-        self._rotor_pub = self.create_publisher(JointState, 'rotor_speed', LOOP_QOS)
-        self._clock_pub = self.create_publisher(Clock, '/clock', LOOP_QOS)
-        self._episode_pub = self.create_publisher(String, 'episode', LOOP_QOS)
+        self._odom_pub = self.create_publisher(Odometry, ODOM, LOOP_QOS)
+        self._rotor_pub = self.create_publisher(JointState, ROTOR_SPEED, LOOP_QOS)
+        self._clock_pub = self.create_publisher(Clock, CLOCK, LOOP_QOS)
+        self._episode_pub = self.create_publisher(String, EPISODE, LOOP_QOS)
         self._resets = 0
-        self.create_subscription(JointState, 'rotor_cmd', self._on_command, LOOP_QOS)
+        self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_QOS)
         if self.node_cfg.wait_for_disturbance:
-            self.create_subscription(WrenchStamped, 'disturbance/wrench',
+            self.create_subscription(WrenchStamped, WRENCH,
                                      lambda m: self._on_disturbance(self._wrench, m), LOOP_QOS)
-            self.create_subscription(Vector3Stamped, 'disturbance/wind',
+            self.create_subscription(Vector3Stamped, WIND,
                                      lambda m: self._on_disturbance(self._wind, m), LOOP_QOS)
-        self.create_service(SetParameters, 'reset', self._on_reset)
+        self.create_service(SetParameters, SIM_RESET, self._on_reset)
         self._odom = OdometryWriter()
         self._rotor_msg = rotor_message(np.zeros(4), self._stamp())
-        self._clock = Clock()
+        self._clock_msg = Clock()
         self.get_logger().info(
             f'simulator ready: {self.cfg.pyb_freq_hz} Hz physics, {self.cfg.ctrl_freq_hz} Hz '
             f'control, drag={self.cfg.drag}, ground_effect={self.cfg.ground_effect}, '
@@ -112,27 +107,11 @@ class SimulatorNode(Node):
     # -- episode protocol ------------------------------------------------------------
 
     def _on_reset(self, request, response):
-        result = SetParametersResult(successful=True)
-        response.results = [result]
-        kwargs, graph = {}, {}
-        for param in request.parameters:
-            if param.name in CONTINUE_FIELDS:
-                value = parameter_value(param)
-                if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                    result.successful = False
-                    result.reason = (f'reset parameter {param.name}={value!r} is invalid: '
-                                     'expected an integer >= 0')
-                    self.get_logger().error(result.reason)
-                    return response
-                graph[param.name] = value
-                continue
-            if param.name not in RESET_FIELDS:
-                result.successful = False
-                result.reason = (f'reset parameter {param.name!r} is unknown: expected one of '
-                                 f'{", ".join(RESET_FIELDS + CONTINUE_FIELDS)}')
-                self.get_logger().error(result.reason)
-                return response
-            kwargs[param.name] = parameter_value(param)
+        try:
+            kwargs = parse_reset(request, EPISODE_FIELDS + CONTINUE_FIELDS, START_FIELDS)
+        except ConfigError as exc:
+            return answer_reset(self, response, exc)
+        graph = {k: kwargs.pop(k) for k in CONTINUE_FIELDS if k in kwargs}
         if 'episode' in kwargs:
             kwargs['seed'] = episode_seed(kwargs.get('seed', 0), kwargs.pop('episode'))
         if self._pending_cfg is not None:
@@ -142,10 +121,7 @@ class SimulatorNode(Node):
         try:
             state = self.sim.reset(**kwargs)
         except (ConfigError, ValueError, TypeError) as exc:
-            result.successful = False
-            result.reason = str(exc)
-            self.get_logger().error(f'reset rejected: {exc}')
-            return response
+            return answer_reset(self, response, exc)
         if 'after_stamp_ns' in graph:  # the first tick at or after it, then one period on
             self._tick = max(self._tick, -(-graph['after_stamp_ns'] * self.cfg.pyb_freq_hz
                                            // 1_000_000_000))
@@ -163,7 +139,7 @@ class SimulatorNode(Node):
             'position_m': state.position_m.tolist()})))
         self._resets += 1
         self._publish(state)
-        return response
+        return answer_reset(self, response)
 
     # -- lockstep --------------------------------------------------------------------
 
@@ -179,8 +155,7 @@ class SimulatorNode(Node):
                                       f'the current state is at t={now * 1e-9:.9f} s: ignored')
             return
         try:
-            command = rotor_command_from_message(msg)
-            self.sim.check_command(command)
+            command = self.sim.check_command(rotor_command_from_message(msg))
         except ValueError as exc:
             self.get_logger().error(f'rotor_cmd for t={t * 1e-9:.6f} s rejected: {exc}')
             return
@@ -222,7 +197,7 @@ class SimulatorNode(Node):
                 self.get_logger().error(f'disturbance for t={now * 1e-9:.6f} s rejected: {exc}')
                 return
         command, self._command = self._command, None
-        state = self.sim.step(command)
+        state = self.sim.advance(command)
         self._tick += self.cfg.substeps
         self._prune(stamp_ns(self._stamp()))
         self._publish(state)
@@ -234,8 +209,8 @@ class SimulatorNode(Node):
 
     def _publish(self, state) -> None:
         stamp = self._stamp()
-        self._clock.clock = stamp
-        self._clock_pub.publish(self._clock)
+        self._clock_msg.clock = stamp
+        self._clock_pub.publish(self._clock_msg)
         self._odom_pub.publish(self._odom.fill(state, stamp))
         self._rotor_pub.publish(rotor_message(state.rotor_rpm * RPM_TO_RAD_S, stamp,
                                               self._rotor_msg))

@@ -1,0 +1,156 @@
+"""The peer nodes of one lockstep env (simulator, reward, disturbance) and their supervision:
+started in this process (``composed``), as the installed executables (``processes``) or left
+to someone else (``external``); watched through their processes and parameter-service probes;
+restarted when the env's ``on_node_loss`` asks for it."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Callable
+
+from rcl_interfaces.srv import GetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+
+from quad_rl.processes import NodeLost, node_processes, ros_environment, start_node_process
+from quad_rl.ros.graph import node_executable, params_args
+from quad_rl.ros.nodes.disturbance import DisturbanceNode
+from quad_rl.ros.nodes.reward import RewardNode
+from quad_rl.ros.nodes.simulator import SimulatorNode
+
+GRAPH_MODES = ('composed', 'processes', 'external')
+PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
+
+
+class Peers:
+    """``params`` maps each peer's node name to its parameters. ``lost`` holds the short names
+    of the peers found lost and not yet back; ``processes`` the live processes this object
+    started (graph ``processes``), ``commands`` the command lines that started them."""
+
+    def __init__(self, node: Node, params: dict[str, dict], mode: str, executor,
+                 log_dir: Path | None = None):
+        if mode not in GRAPH_MODES:
+            raise ValueError(f'mode={mode!r} is invalid: expected one of {GRAPH_MODES}')
+        self.node = node
+        self._stack = contextlib.ExitStack()
+        self._nodes: list[Node] = []
+        self.processes: dict[str, object] = {}
+        self.commands: dict[str, list[str]] = {}
+        namespace = node.get_namespace()
+        ns = {'namespace': namespace} if namespace != '/' else {}
+        if mode == 'composed':
+            for name, values in params.items():
+                peer = PEER_NODES[name](context=node.context, parameter_overrides=[
+                    Parameter(k, value=v) for k, v in values.items()], **ns)
+                self._nodes.append(peer)
+                executor.add_node(peer)
+        elif mode == 'processes':
+            self.commands = {name: [str(node_executable(name))] + params_args(
+                overrides=values, namespace=ns.get('namespace'))
+                for name, values in params.items()}
+            self._env = ros_environment(int(node.context.get_domain_id()))
+            self._log_dir = log_dir
+            self._procs = self._stack.enter_context(node_processes(
+                list(self.commands.values()), self._env, log_dir))
+            self.processes = dict(zip(self.commands, self._procs))
+        # Fully qualified names (for the log) and liveness probes: every rclpy node serves
+        # get_parameters, and a dead one cannot answer.
+        prefix = namespace.rstrip('/')
+        self.names = {name: f'{prefix}/{name}' for name in params}
+        self._probes = {name: node.create_client(GetParameters, f'{fqn}/get_parameters')
+                        for name, fqn in self.names.items()}
+        self.lost: list[str] = []
+        self._lost_at = 0.0
+
+    def probe(self, names) -> dict[str, Future]:
+        return {name: self._probes[name].call_async(GetParameters.Request()) for name in names}
+
+    def drop(self, probes: dict[str, Future]) -> None:
+        """Forget the probes that got no answer."""
+        for name, f in probes.items():
+            if not f.done():
+                self._probes[name].remove_pending_request(f)
+
+    def lose(self, names, detail: str) -> NodeLost:
+        """Remember the lost peers (short names) and return the error naming them."""
+        self.lost = sorted(set(self.lost) | set(names))
+        self._lost_at = time.monotonic()
+        return NodeLost([self.names[n] for n in names], detail)
+
+    def check_processes(self, what: str) -> None:
+        """NodeLost for the processes started here that have exited."""
+        gone = {name: proc.returncode for name, proc in self.processes.items()
+                if proc.poll() is not None}
+        if gone:
+            for name in gone:
+                del self.processes[name]
+            status = ', '.join(str(s) for s in gone.values())
+            raise self.lose(list(gone), f'its process exited (status {status}) while the env '
+                            f'waited for {what}')
+
+    def _restart(self, names) -> None:
+        """Start again (same command) the lost processes started here, first killing any that
+        still runs; the others are someone else's to restart."""
+        for name in names:
+            if name not in self.commands:
+                continue
+            old = self.processes.pop(name, None)
+            if old is not None and old.poll() is None:
+                os.killpg(old.pid, signal.SIGKILL)
+                old.wait()
+            proc = start_node_process(self.commands[name], self._env, self._log_dir,
+                                      append=True)
+            self._procs.append(proc)  # node_processes stops it with the others
+            self.processes[name] = proc
+            self.node.get_logger().info(f'restarted {self.names[name]} (pid {proc.pid})')
+
+    def await_return(self, policy: str, node_wait_s: float, spin: Callable, ok: Callable) -> list:
+        """Wait up to ``node_wait_s`` (from the loss) for every lost peer to answer a probe
+        again, restarting first those started here when ``policy`` is restart; NodeLost if
+        one does not come back. ``spin(timeout_s)`` runs the executor, ``ok()`` is false once
+        the context is shut down. Returns the names that came back."""
+        names = list(self.lost)
+        restarted = {}
+        if policy == 'restart':
+            self._restart(names)
+            restarted = {n: self.processes[n] for n in names if n in self.processes}
+        deadline = self._lost_at + node_wait_s
+        pending = set(names)
+        while pending:
+            if not ok():
+                raise KeyboardInterrupt
+            for name, proc in restarted.items():
+                if proc.poll() is not None:
+                    self.processes.pop(name, None)
+                    raise NodeLost([self.names[name]], f'restarted, but its process exited '
+                                   f'again (status {proc.returncode})')
+            probes = self.probe(sorted(pending))
+            round_end = min(time.monotonic() + 0.5, deadline)
+            while time.monotonic() < round_end and not all(f.done() for f in probes.values()):
+                spin(0.05)
+            pending -= {name for name, f in probes.items() if f.done()}
+            self.drop(probes)
+            if pending and time.monotonic() >= deadline:
+                raise NodeLost([self.names[n] for n in sorted(pending)],
+                               f'it did not come back within node_wait_s={node_wait_s:g} s '
+                               f'(on_node_loss={policy})')
+        # It answers: give discovery between it and the other peers a moment to settle.
+        settle = time.monotonic() + 0.5
+        while time.monotonic() < settle:
+            spin(0.05)
+        self.node.get_logger().info(
+            f'{", ".join(self.names[n] for n in names)} answers again after '
+            f'{time.monotonic() - self._lost_at:.1f} s: a new episode starts')
+        self.lost = []
+        return names
+
+    def close(self) -> None:
+        for peer in self._nodes:
+            peer.destroy_node()
+        self._nodes = []
+        self._stack.close()
