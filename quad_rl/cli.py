@@ -192,7 +192,7 @@ def main(argv=None) -> int:
         from quad_rl.disturbance_cli import main as disturbances_main
         return disturbances_main(argv[1:])
     if argv[:1] == ['experiment']:
-        from quad_rl.experiments import main as experiment_main
+        from quad_rl.experiments.cli import main as experiment_main
         return experiment_main(argv[1:], env_factory=graph_env_factory)
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main

@@ -15,7 +15,8 @@ import yaml
 from scipy import stats
 
 from quad_rl.config import ConfigError
-from quad_rl.experiments import load_experiment, mean_ci, merge, plan
+from quad_rl.experiments.plan import load_experiment, merge, plan
+from quad_rl.experiments.results import mean_ci
 from quad_rl.training import EpisodeLog, read_episode_log
 
 CONFIGS = sorted(p.stem for p in (Path(__file__).parent.parent / 'config' / 'experiments')

@@ -1,0 +1,54 @@
+"""``quad-rl experiment``: run a study (or list its runs), or, with ``--job``, one of its runs
+in the child process the runner starts."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from quad_rl.config import ConfigError, require
+from quad_rl.experiments.plan import load_experiment, plan, shipped_names
+from quad_rl.experiments.runner import run_experiment, run_job
+
+
+def main(argv=None, env_factory=None) -> int:
+    """``quad-rl experiment``; ``env_factory`` makes a graph run's envs (the command line
+    passes the ROS side's)."""
+    parser = argparse.ArgumentParser(
+        prog='quad-rl experiment', description='Run one of the paper\'s studies: every run of '
+        'its grid (resumable), then results.md/csv and the figures.')
+    parser.add_argument('config', nargs='?', help='experiment YAML, or the name of one under '
+                        'config/experiments/ (e.g. fig5_6_learning_rates)')
+    parser.add_argument('--budget', help='a budget named in the config (default: its '
+                        'default_budget, a reduced one)')
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
+                        help='runs at a time (default: the core count)')
+    parser.add_argument('--out', default='runs/experiments',
+                        help='output root (default: runs/experiments)')
+    parser.add_argument('--dry-run', action='store_true',
+                        help='list the runs and what is left, run nothing')
+    parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
+    args = parser.parse_args(argv)
+    if args.job:
+        return run_job(Path(args.job), env_factory)
+    try:
+        if not args.config:
+            raise ConfigError('config is missing: expected an experiment YAML or one of '
+                              + ', '.join(shipped_names()))
+        require(args.jobs > 0, 'jobs', args.jobs, 'an integer > 0')
+        exp = load_experiment(args.config)
+        budget = args.budget or exp.default_budget
+        if args.dry_run:
+            runs = plan(exp, budget, Path(args.out))
+            for run in runs:
+                print(f'{"done" if run.done() else "todo"}  {run.directory}')
+            b = exp.budgets[budget]
+            print(f'{len(runs)} runs x {b.steps} steps = {len(runs) * b.steps} training steps, '
+                  f'{len(runs) * len(exp.evaluations) * b.eval_episodes} evaluation episodes')
+            return 0
+        return run_experiment(exp, budget, Path(args.out), args.jobs)
+    except ConfigError as exc:
+        print(f'quad-rl experiment: error: {exc}', file=sys.stderr)
+        return 2

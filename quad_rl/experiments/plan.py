@@ -1,0 +1,181 @@
+"""An experiment's plan: its config (config/experiments/<name>.yaml: axes of levels, budgets,
+evaluation conditions) and the grid of runs it asks for, each with its validated training
+config and its folder."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+from pathlib import Path
+
+import yaml
+
+from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.paths import config_dir
+from quad_rl.train_config import TrainConfig
+
+FIRST_EVAL_SEED = 10000
+
+
+@dataclasses.dataclass
+class Budget:
+    """How much one experiment costs: steps per run, seeds per variant, evaluation episodes."""
+
+    steps: int = field(100000, 'Training steps per run.')
+    seeds: int = field(5, 'Seeds (independent runs) per variant.')
+    eval_episodes: int = field(10, 'Held-out evaluation episodes per run and condition.')
+    train: dict = field({}, 'Training-config overrides for every run at this budget.')
+
+    def validate(self) -> None:
+        for name in ('steps', 'seeds', 'eval_episodes'):
+            value = getattr(self, name)
+            require(isinstance(value, int) and value > 0, name, value, 'an integer > 0')
+
+
+@dataclasses.dataclass(eq=False)  # levels are compared (and hashed) by identity
+class Level:
+    """One value of an axis: a name (folder-safe), a label for tables and figures, and the
+    training-config overrides it applies. ``base`` swaps the training recipe (e.g. another
+    algorithm's, whose hyperparameters differ)."""
+
+    name: str = field('', 'Folder-safe name.')
+    label: str = field('', 'Shown in tables and figures (default: the name).')
+    base: str = field('', 'A training recipe under config/ replacing the experiment base.')
+    train: dict = field({}, 'Training-config overrides.')
+
+    def validate(self) -> None:
+        require(bool(self.name) and self.name.replace('_', '').replace('-', '').isalnum(),
+                'name', self.name, 'letters, digits, - and _')
+        self.label = self.label or self.name
+
+
+@dataclasses.dataclass
+class ExperimentConfig:
+    """config/experiments/<name>.yaml."""
+
+    name: str = field('', 'Folder-safe experiment name.')
+    title: str = field('', 'What it reproduces, for tables and figures.')
+    base: str = field('train_hover.yaml', 'Training recipe under config/ every run starts from.')
+    train: dict = field({}, 'Training-config overrides for every run.')
+    axes: dict = field({}, 'Axis name -> list of levels ({name, label, base, train}); the '
+                       'variants are their product.')
+    evaluations: dict = field({'none': {}}, 'Condition name -> disturbance parameters '
+                              '(config/disturbance.yaml form; {} = none).')
+    budgets: dict = field({}, 'Budget name -> {steps, seeds, eval_episodes, train}.')
+    default_budget: str = field('reduced', 'The budget used when none is asked for.')
+    figure_by: str = field('', 'An axis whose levels get their own row of panels.')
+
+    def validate(self) -> None:
+        require(bool(self.name) and self.name.replace('_', '').isalnum(), 'name', self.name,
+                'letters, digits and _')
+        require(isinstance(self.axes, dict) and self.axes, 'axes', self.axes,
+                'at least one axis')
+        for axis, levels in self.axes.items():
+            require(isinstance(levels, list) and levels, f'axes.{axis}', levels,
+                    'a list of levels')
+        require(self.default_budget in self.budgets, 'default_budget', self.default_budget,
+                f'one of {", ".join(self.budgets) or "the budgets (none given)"}')
+        require(not self.figure_by or self.figure_by in self.axes, 'figure_by',
+                self.figure_by, f'one of {", ".join(self.axes)}')
+        for name in self.evaluations:
+            require(name.replace('_', '').isalnum(), 'evaluations', name,
+                    'condition names of letters, digits and _')
+
+
+@dataclasses.dataclass
+class Run:
+    variant: tuple  # one Level per axis
+    seed: int
+    cfg: TrainConfig
+    directory: Path
+
+    @property
+    def variant_name(self) -> str:
+        return '__'.join(level.name for level in self.variant)
+
+    def done(self) -> bool:
+        return (self.directory / 'result.json').exists()
+
+
+def merge(base: dict, overrides: dict) -> dict:
+    """``overrides`` merged into a copy of ``base``, mappings key by key."""
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def shipped_names() -> list[str]:
+    """The names of the studies under config/experiments/."""
+    return sorted(p.stem for p in (config_dir() / 'experiments').glob('*.yaml'))
+
+
+def resolve_config_path(name_or_path: str) -> Path:
+    """A path, or the name of a config under config/experiments/ (with or without .yaml)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    candidate = config_dir() / 'experiments' / (
+        path.name if path.suffix == '.yaml' else f'{path.name}.yaml')
+    if candidate.is_file():
+        return candidate
+    raise ConfigError(f'experiment={name_or_path!r} is invalid: expected a YAML file or one '
+                      f'of {", ".join(shipped_names())}')
+
+
+def _read_yaml(path: Path, what: str) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f'cannot read {what} {path}: {exc}'.splitlines()[0]) from None
+    require(isinstance(data, dict), what, str(path), 'a YAML mapping')
+    return data
+
+
+def load_experiment(path: str | Path) -> ExperimentConfig:
+    path = resolve_config_path(str(path))
+    exp = from_mapping(ExperimentConfig, _read_yaml(path, 'experiment config'))
+    exp.axes = {axis: [from_mapping(Level, level, f'axes.{axis}') for level in levels]
+                for axis, levels in exp.axes.items()}
+    exp.budgets = {name: from_mapping(Budget, b, f'budgets.{name}')
+                   for name, b in exp.budgets.items()}
+    for budget in exp.budgets:  # every run's config checked before anything runs
+        plan(exp, budget, Path('.'))
+    return exp
+
+
+def experiment_dir(exp: ExperimentConfig, budget: str, out: Path) -> Path:
+    return out / exp.name / budget
+
+
+def plan(exp: ExperimentConfig, budget_name: str, out: Path) -> list[Run]:
+    """Every run of the grid at this budget, each with its validated training config."""
+    require(budget_name in exp.budgets, 'budget', budget_name,
+            f'one of {", ".join(exp.budgets)}')
+    budget = exp.budgets[budget_name]
+    eval_seeds = list(range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + budget.eval_episodes))
+    root = experiment_dir(exp, budget_name, out) / 'runs'
+    runs = []
+    for variant in itertools.product(*exp.axes.values()):
+        bases = [level.base for level in variant if level.base]
+        require(len(bases) <= 1, 'base', bases, 'at most one axis level with a base')
+        data = merge(_read_yaml(config_dir() / (bases[0] if bases else exp.base),
+                                'training config'), exp.train)
+        for level in variant:
+            data = merge(data, level.train)
+        data = merge(data, budget.train)
+        for seed in range(budget.seeds):
+            data.update(seed=seed, total_timesteps=budget.steps, eval_seeds=eval_seeds)
+            where = 'experiment run ' + ', '.join(
+                f'{axis}={level.name}' for axis, level in zip(exp.axes, variant))
+            try:
+                cfg = from_mapping(TrainConfig, data)
+            except ConfigError as exc:
+                raise ConfigError(f'{where}: {exc}') from None
+            runs.append(Run(variant, seed, cfg, root / '__'.join(
+                level.name for level in variant) / f'seed_{seed}'))
+    return runs

@@ -1,0 +1,195 @@
+"""Running an experiment: each run a child process of its own (``quad-rl experiment --job``)
+on a ROS domain of its own, ``--jobs`` at a time; Ctrl-C or SIGTERM stops them at a
+checkpoint, and the same command later resumes only what is left. Writes the results of the
+finished runs at the end."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from quad_rl.config import ConfigError, from_mapping
+from quad_rl.evaluation import SERIES
+from quad_rl.experiments.figures import write_figures
+from quad_rl.experiments.plan import ExperimentConfig, Run, experiment_dir, plan
+from quad_rl.experiments.results import episode_logs, write_results
+from quad_rl.files import write_atomically
+from quad_rl.train_config import TrainConfig
+
+
+# --- one run (a child process) -------------------------------------------------------------
+
+def run_job(run_dir: Path, env_factory=None) -> int:
+    """Train (or resume) one run, then evaluate it under each condition not yet evaluated;
+    ``env_factory`` makes the training envs (see :func:`quad_rl.training.train`)."""
+    from quad_rl.processes import apply_ros_environment
+    from quad_rl.evaluation import evaluate
+    from quad_rl.training import request_stop, train
+
+    spec = json.loads((run_dir / 'job.json').read_text())
+    cfg = from_mapping(TrainConfig, spec['train'])
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    if cfg.graph != 'in-process':
+        apply_ros_environment()
+    try:
+        if not (run_dir / 'final.zip').exists():
+            train(cfg, run_dir.parent, run_dir=run_dir, progress=False,
+                  env_factory=env_factory)
+        summaries = {}
+        for condition, disturbance in spec['evaluations'].items():
+            summary_path = run_dir / f'eval_{condition}.json'
+            if not summary_path.exists():
+                result = evaluate(run_dir / 'final.zip',
+                                  dataclasses.replace(cfg, disturbance=disturbance),
+                                  cfg.eval_seeds, vecnorm_path=run_dir / 'final_vecnormalize.pkl')
+                _save_evaluation(result, run_dir, condition)
+            summaries[condition] = json.loads(summary_path.read_text())
+    except KeyboardInterrupt:
+        return 130
+    trained = json.loads((run_dir / 'eval.json').read_text())
+    result = {'train_steps': trained['train_steps'], 'train_wall_s': trained['train_wall_s'],
+              'train_steps_per_s': trained['train_steps_per_s'], 'conditions': summaries}
+    write_atomically(run_dir / 'result.json',
+                     lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
+    return 0
+
+
+def _save_evaluation(result: dict, run_dir: Path, condition: str) -> None:
+    """The per-step series (episodes x steps, NaN after a crash) to .npz, the rest to .json
+    (written last: it marks the condition done)."""
+    length = max(len(e['distance_m']) for e in result['episodes'])
+    arrays = {}
+    for name in SERIES:
+        series = np.full((len(result['episodes']), length), np.nan)
+        for i, e in enumerate(result['episodes']):
+            series[i, :len(e[name])] = e[name]
+        arrays[name] = series
+    write_atomically(run_dir / f'eval_{condition}.npz',
+                     lambda tmp: np.savez(open(tmp, 'wb'), **arrays))
+    summary = {k: v for k, v in result.items() if k != 'episodes'}
+    summary['crash_rate'] = result['crashes'] / len(result['episodes'])
+    write_atomically(run_dir / f'eval_{condition}.json',
+                     lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
+
+
+# --- the grid (this process) ---------------------------------------------------------------
+
+# ROS domain ids for the runs: the other range ROS documents as safe on Linux, so runs never
+# share a domain with the tests and tools that draw theirs from 1..101.
+RUN_DOMAINS = range(215, 233)
+
+
+def _free_domain(used: set[int]) -> int:
+    taken = used | {int(os.environ.get('ROS_DOMAIN_ID') or -1)}
+    free = [d for d in RUN_DOMAINS if d not in taken] or [
+        d for d in range(1, 102) if d not in taken]
+    return random.choice(free)
+
+
+def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int,
+                   progress: bool = True) -> int:
+    """Run every unfinished run of the grid, ``jobs`` at a time, each its own process on its
+    own ROS domain; write the results. 0: all finished; 130: interrupted (re-run the same
+    command to finish); 1: a run failed (its job.log says why)."""
+    from quad_rl.processes import die_with_parent, ros_environment
+    from tqdm import tqdm
+
+    runs = plan(exp, budget_name, out)
+    for run in runs:
+        stored = run.directory / 'job.json'
+        if stored.exists() and not _same_config(json.loads(stored.read_text())['train'],
+                                                run.cfg):
+            raise ConfigError(f'{stored} holds another config than {exp.name} asks for now: '
+                              'delete that run folder or use another --out')
+    pending = [run for run in runs if not run.done()]
+    print(f'{exp.name} [{budget_name}]: {len(runs)} runs ({len(runs) - len(pending)} already '
+          f'finished), {len(pending)} to run, {jobs} at a time, '
+          f'{exp.budgets[budget_name].steps} steps each')
+    stopping = []
+
+    def ask_stop(signum, _frame):
+        stopping.append(signum)
+        for proc, _, _ in running:
+            proc.send_signal(signal.SIGINT)
+
+    running: list[tuple[subprocess.Popen, Run, int]] = []
+    old = {s: signal.signal(s, ask_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    failed, bar = [], tqdm(total=len(pending), unit='run', disable=not (progress and pending))
+    try:
+        queue = list(pending)
+        while queue or running:
+            while queue and len(running) < jobs and not stopping:
+                run = queue.pop(0)
+                run.directory.mkdir(parents=True, exist_ok=True)
+                spec = {'train': _as_mapping(run.cfg), 'evaluations': exp.evaluations}
+                write_atomically(run.directory / 'job.json',
+                                 lambda tmp, s=spec: Path(tmp).write_text(json.dumps(s)))
+                domain = _free_domain({d for _, _, d in running})
+                env = dict(os.environ, **ros_environment(domain), PYTHONUNBUFFERED='1')
+                with open(run.directory / 'job.log', 'a') as log:
+                    proc = subprocess.Popen(
+                        [sys.executable, '-m', 'quad_rl.cli', 'experiment', '--job',
+                         str(run.directory)], stdout=log, stderr=subprocess.STDOUT, env=env,
+                        start_new_session=True, preexec_fn=die_with_parent)
+                running.append((proc, run, domain))
+            time.sleep(0.2)
+            for entry in [e for e in running if e[0].poll() is not None]:
+                running.remove(entry)
+                proc, run, _ = entry
+                if proc.returncode == 0:
+                    bar.update(1)
+                    bar.write(f'  finished {run.variant_name} seed {run.seed}: '
+                              f'{_headline(run)}')
+                elif not stopping:
+                    failed.append(run)
+                    bar.write(f'  FAILED {run.variant_name} seed {run.seed} (exit '
+                              f'{proc.returncode}): see {run.directory / "job.log"}')
+            if stopping:
+                queue.clear()
+    finally:
+        bar.close()
+        for proc, _, _ in running:
+            proc.kill()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    finished = [run for run in runs if run.done()]
+    if finished:
+        directory, logs = experiment_dir(exp, budget_name, out), episode_logs(runs)
+        files = (write_results(exp, budget_name, runs, logs, directory)
+                 + write_figures(exp, budget_name, runs, logs, directory))
+        print(f'{len(finished)}/{len(runs)} runs finished; wrote ' + ', '.join(map(str, files)))
+    if stopping:
+        print(f'interrupted: {len(runs) - len(finished)} run(s) left; run the same command '
+              'again to finish only those', file=sys.stderr)
+        return 130
+    return 1 if failed else 0
+
+
+def _same_config(stored: dict, cfg: TrainConfig) -> bool:
+    """Whether a run folder's stored config is ``cfg`` (fields added since it was written
+    count as their defaults)."""
+    try:
+        return from_mapping(TrainConfig, stored) == from_mapping(TrainConfig, _as_mapping(cfg))
+    except ConfigError:
+        return False
+
+
+def _as_mapping(cfg: TrainConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def _headline(run: Run) -> str:
+    result = json.loads((run.directory / 'result.json').read_text())
+    return ', '.join(f'{c} {s["mean_distance_last_5s_m"]:.3f} m ({s["crashes"]} crashed)'
+                     for c, s in result['conditions'].items()) + \
+        f'; {result["train_steps_per_s"]:.0f} steps/s'
