@@ -1,0 +1,62 @@
+"""The layering rule (docs/design.md §1): the core never imports ROS, the package has no import
+circle. Read from the import graph (tools/check_imports.py) and proven in fresh interpreters."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'tools'))
+
+import check_imports  # noqa: E402
+
+EDGES = check_imports.graph()
+CORE = sorted(check_imports.core_modules(EDGES))
+
+
+def test_the_core_is_most_of_the_package_and_the_ros_side_is_one_folder():
+    ros_side = [m for m in EDGES if m.startswith('quad_rl.ros')]
+    assert 'quad_rl.physics' in CORE and 'quad_rl.training' in CORE
+    assert 'quad_rl.ros.lockstep_env' in ros_side and 'quad_rl.ros.nodes.simulator' in ros_side
+    assert not set(CORE) & set(ros_side)
+
+
+@pytest.mark.parametrize('module', CORE)
+def test_importing_a_core_module_loads_no_ros(module):
+    code = (f'import sys, importlib; importlib.import_module({module!r}); '
+            "ros = sorted(m for m in sys.modules if m.split('.')[0] in "
+            f'{check_imports.ROS_ROOTS!r} or m.startswith("quad_rl.ros")); '
+            'print(ros); sys.exit(1 if ros else 0)')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, f'{module} loads {proc.stdout.strip()} {proc.stderr[-2000:]}'
+
+
+def test_no_core_module_imports_ros_even_inside_a_function():
+    assert check_imports.ros_imports(EDGES) == {}
+
+
+def test_the_package_has_no_import_circle():
+    assert check_imports.cycles(EDGES) == []
+
+
+def test_the_checks_see_a_circle_and_a_core_module_importing_ros():
+    # The checks themselves can fail: a graph with a circle and a core module reaching ROS.
+    edges = {'quad_rl.a': {'quad_rl.b'}, 'quad_rl.b': {'quad_rl.c'},
+             'quad_rl.c': {'quad_rl.a', 'numpy'}, 'quad_rl.d': {'rclpy.node'},
+             'quad_rl.e': {'quad_rl.ros.protocol'}, 'quad_rl.ros': set(),
+             'quad_rl.ros.protocol': {'rclpy', 'quad_rl.a'}}
+    assert check_imports.cycles(edges) == [['quad_rl.a', 'quad_rl.b', 'quad_rl.c']]
+    assert check_imports.ros_imports(edges) == {'quad_rl.d': ['rclpy.node'],
+                                                'quad_rl.e': ['quad_rl.ros.protocol']}
+
+
+def test_the_script_passes_on_the_package():
+    proc = subprocess.run([sys.executable, str(ROOT / 'tools' / 'check_imports.py')],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout
+    assert 'no circle' in proc.stdout
