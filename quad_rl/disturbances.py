@@ -1,4 +1,4 @@
-"""Disturbance models (paper §4.2, DESIGN §7): seeded force and wind generators, ROS-free.
+"""Disturbance models (paper §4.2, docs/design.md §9): seeded force and wind generators, ROS-free.
 
 World frame ENU; force channel in N at the centre of mass, wind channel in m/s.
 """

@@ -19,7 +19,7 @@ from quad_rl.reward import MultiPidReward, RewardConfig
 
 @dataclasses.dataclass
 class HoverTaskConfig:
-    """The hover task of DESIGN.md §5: fly to a target and hold it."""
+    """The hover task of docs/design.md §8: fly to a target and hold it."""
 
     target_position_m: list = field([0.0, 0.0, 1.0], 'Target position, m.')
     episode_s: float = field(8.0, 'Episode length (time limit, truncation), s.')

@@ -20,7 +20,7 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 @dataclasses.dataclass
 class SimConfig:
-    """Simulator parameters. CF2X constants as gym-pybullet-drones uses them (DESIGN.md §5)."""
+    """Simulator parameters, CF2X constants as in gym-pybullet-drones (docs/design.md §8)."""
 
     pyb_freq_hz: int = field(240, 'Physics (PyBullet) step frequency, Hz.')
     ctrl_freq_hz: int = field(30, 'Control frequency, Hz; must divide pyb_freq_hz.')

@@ -150,7 +150,7 @@ DRYDEN_STEPS = int(2 * 3600 * FS)
 
 
 def mil_scales(h_m: float, w20_kt: float):
-    """MIL-F-8785C low altitude, restated from DESIGN §7 (independent of the module)."""
+    """MIL-F-8785C low altitude, restated from docs/design.md §9 (independent of the module)."""
     h = max(h_m / FT, 10.0)
     k = 0.177 + 0.000823 * h
     sigma_w = 0.1 * w20_kt * KT
@@ -213,7 +213,7 @@ def test_dryden_vw_discretisation_is_van_loan(a_dt):
     np.testing.assert_allclose(phi_closed @ p @ phi_closed.T + q_closed, p, atol=1e-14)
     c = np.array(dist.DRYDEN_VW_OUTPUT)
     assert c @ p @ c == pytest.approx(1.0)
-    # Forward Euler instead would inflate the variance by 1/(1 - a dt/2) (DESIGN §7).
+    # Forward Euler instead would inflate the variance by 1/(1 - a dt/2) (docs/design.md §9).
 
 
 @pytest.mark.parametrize('a_dt', [1e-9, 1e-6, 7e-4, 0.3, 0.6, 5.0])

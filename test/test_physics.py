@@ -1,4 +1,4 @@
-"""The simulator core against the physics it models (DESIGN.md §5)."""
+"""The simulator core against the physics it models (docs/design.md §8)."""
 
 from __future__ import annotations
 

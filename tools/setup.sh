@@ -13,7 +13,7 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.requirements.sha256" 2>/dev/n
   rm -rf "$VENV"
   "$PYTHON" -m venv "$VENV"
   # setuptools < 80: with 80+ colcon --symlink-install copies and colcon test finds no tests.
-  # torch before everything else, so nothing pulls a CUDA build (DESIGN.md §9).
+  # torch before everything else, so nothing pulls a CUDA build (docs/design.md §6).
   "$VENV/bin/pip" install -q --disable-pip-version-check "setuptools==79.0.1" "wheel==0.48.0"
   "$VENV/bin/pip" install -q --disable-pip-version-check "torch==2.13.0"
   "$VENV/bin/pip" install -q --disable-pip-version-check -r requirements.txt
@@ -34,6 +34,6 @@ set +u
 # shellcheck disable=SC1091
 . "$ROOT/install/setup.bash"
 set -u
-# ament_index lookups of the message packages need the venv prefix too (DESIGN.md §9).
+# ament_index lookups of the message packages need the venv prefix too (docs/design.md §6).
 export AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:$VENV"
 export PATH="$ROOT/install/quad_rl/lib/quad_rl:$PATH"

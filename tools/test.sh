@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The test command: set everything up, run the whole suite with colcon test, and exit non-zero
-# when any test fails (colcon test alone exits 0 on failures, DESIGN.md §9).
+# when any test fails (colcon test alone exits 0 on failures, docs/design.md §6).
 # Extra arguments go to pytest, e.g. tools/test.sh -m "not slow".
 set -euo pipefail
 . "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
