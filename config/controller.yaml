@@ -1,5 +1,5 @@
 # Parameters of the controller node; defaults in quad_rl/pid_control.py (PidConfig) and
-# quad_rl/nodes/controller.py (EpisodeConfig).
+# quad_rl/ros/nodes/controller.py (EpisodeConfig).
 controller:
   ros__parameters:
     target_position_m: [0.0, 0.0, 1.0]

@@ -1,5 +1,5 @@
 """How every node runs: the Jazzy-safe main loop on an EventsExecutor (the fast one, see
-DESIGN.md §4), with a one-line error and exit status 2 for a bad parameter."""
+docs/design.md §6), with a one-line error and exit status 2 for a bad parameter."""
 
 from __future__ import annotations
 

@@ -78,8 +78,9 @@ class ControllerNode(Node):
         self._last_stamp = -1
         self._active = False
         # Peers reset before the simulator, so they see its initial state as the new episode's.
-        peers = [name for name, on in ((DISTURBANCE_RESET, self.episode_cfg.reset_disturbance),
-                                       (REWARD_RESET, self.episode_cfg.reset_reward)) if on]
+        peers = [name for name, on in ((REWARD_RESET, self.episode_cfg.reset_reward),
+                                       (DISTURBANCE_RESET, self.episode_cfg.reset_disturbance))
+                 if on]
         self.client = LockstepClient(self, self._on_odom, peer_resets=peers,
                                      command_subscribers=self.episode_cfg.command_subscribers,
                                      answer_s=RESET_ANSWER_S, attempts=RESET_ATTEMPTS)
