@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as p
-import rclpy  # noqa: F401  (throw-away stub)
 
 from quad_rl.config import (ConfigError, field, require, require_non_negative,
                             require_positive, require_vector)
