@@ -3,17 +3,43 @@ airspeed, ground effect, optional motor lag, and an external wrench and wind as 
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
+import os
+import sys
 import tempfile
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
 from quad_rl.config import (ConfigError, field, require, require_non_negative,
                             require_positive, require_vector)
+
+
+def _import_pybullet_quietly():
+    """pybullet prints its build banner (a C printf) when it is first imported, so it would
+    open the output of every command and node that flies: import it with file descriptors 1
+    and 2 pointed at /dev/null, flushing C's buffers before putting them back. An import
+    error still shows: it is raised after they are back."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved, null = [os.dup(1), os.dup(2)], os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        import pybullet
+        ctypes.CDLL(None).fflush(None)
+    finally:
+        for fd, copy in enumerate(saved, start=1):
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(null)
+    return pybullet
+
+
+p = _import_pybullet_quietly()
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
