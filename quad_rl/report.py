@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.bags import Bag, BagError, split_topic
+from quad_rl.bags.reader import Bag
+from quad_rl.bags.topics import BagError, split_topic
 from quad_rl.files import write_atomically
 
 DEFAULT_TARGET_M = (0.0, 0.0, 1.0)

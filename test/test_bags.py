@@ -13,7 +13,10 @@ from pathlib import Path
 import pytest
 import rclpy
 
-from quad_rl.bags import LOOP_TOPICS, Bag, BagError, BagWriter, reindex, typestore
+from quad_rl.bags.reader import Bag
+from quad_rl.bags.repair import reindex
+from quad_rl.bags.topics import LOOP_TOPICS, BagError, typestore
+from quad_rl.bags.writer import BagWriter
 from quad_rl.ros.recording import recording
 from quad_rl.processes import node_processes
 from quad_rl.ros.graph import node_executable, params_args

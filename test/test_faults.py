@@ -13,7 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from quad_rl.bags import Bag, EpisodeIndex, episode_end_record, typestore
+from quad_rl.bags.index import EpisodeIndex
+from quad_rl.bags.reader import Bag
+from quad_rl.bags.topics import episode_end_record, typestore
 from quad_rl.ros.recording import recording
 from quad_rl.processes import NodeLost, node_processes
 from quad_rl.ros.graph import node_executable, params_args

@@ -108,7 +108,7 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     assert not [pid for pid in children if alive(pid)]
     assert _marked(mark) == []  # no process of the run left anywhere
     # The recorder started with the run and was finalized on the way out.
-    from quad_rl.bags import Bag
+    from quad_rl.bags.reader import Bag
     bag_dir = next(tmp_path.glob('*/bags/*'))
     assert (bag_dir / 'metadata.yaml').is_file()
     with Bag(bag_dir, repair=False) as bag:

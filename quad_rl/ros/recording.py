@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable
 
-from quad_rl.bags import default_bag_name
+from quad_rl.bags.topics import default_bag_name
 from quad_rl.processes import node_processes, ros_environment
 from quad_rl.ros.graph import node_executable, params_args
 

@@ -22,9 +22,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from quad_rl.bags import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES, BagError,
-                          BagWriter, default_bag_name, episode_record_stamp_ns,
-                          header_stamp_ns, string_data)
+from quad_rl.bags.topics import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES,
+                                 BagError, default_bag_name, episode_record_stamp_ns,
+                                 header_stamp_ns, string_data)
+from quad_rl.bags.writer import BagWriter
 from quad_rl.config import ConfigError, field, require
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.runtime import run_node

@@ -8,7 +8,9 @@ import argparse
 import sys
 import time
 
-from quad_rl.bags import BagError, Bag, select_episodes
+from quad_rl.bags.index import select_episodes
+from quad_rl.bags.reader import Bag
+from quad_rl.bags.topics import BagError
 from quad_rl.config import ConfigError
 
 

@@ -1,0 +1,94 @@
+"""The episode index of a bag: each namespace's episodes, built from the ``episode``, ``odom``
+and ``rotor_cmd`` messages, stored as JSON in metadata.yaml's ``custom_data``, and the
+selection of episodes from it."""
+
+from __future__ import annotations
+
+import bisect
+import json
+from array import array
+
+from quad_rl.bags.topics import BagError, split_topic, string_data
+
+EPISODES_KEY = 'quad_rl.episodes'
+"""The ``custom_data`` key of the index in metadata.yaml."""
+
+
+class EpisodeIndex:
+    """Episodes of each namespace, from the simulator's ``episode`` messages, the ``odom``
+    states and the ``rotor_cmd`` commands. Topics of one graph arrive in any order relative to
+    each other, so states are assigned to episodes by stamp when the index is read. An
+    end record (:func:`~quad_rl.bags.topics.episode_end_record`) on ``episode`` sets its
+    episode's outcome."""
+
+    def __init__(self):
+        self._starts: dict[str, list[dict]] = {}
+        self._ends: dict[str, dict[int, dict]] = {}
+        self._states: dict[str, array] = {}
+        self._commands: dict[str, array] = {}
+
+    def observe(self, topic: str, stamp_ns: int, data) -> None:
+        ns, rel = split_topic(topic)
+        if rel == 'episode':
+            try:
+                info = json.loads(string_data(data))
+                if 'outcome' in info:
+                    self._ends.setdefault(ns, {})[int(info['start_stamp_ns'])] = {
+                        'outcome': str(info['outcome']), 'reason': str(info.get('reason', ''))}
+                    return
+                self._starts.setdefault(ns, []).append(
+                    {'episode': int(info['episode']), 'seed': info.get('seed'),
+                     'position_m': info.get('position_m'),
+                     'start_ns': int(info['start_stamp_ns'])})
+            except (ValueError, KeyError, TypeError):
+                pass  # not ours: no index entry
+        elif rel == 'odom':
+            self._states.setdefault(ns, array('q')).append(stamp_ns)
+        elif rel == 'rotor_cmd':
+            self._commands.setdefault(ns, array('q')).append(stamp_ns)
+
+    def entries(self) -> list[dict]:
+        """One dict per episode: namespace, episode, seed, position_m (start), start_ns,
+        end_ns (its last state), states, outcome. The outcome is what a bag can know: 'ended'
+        when the episode's last state got no command (the learner ended it: terminated,
+        truncated or done), 'cut short' when it did (the bag stopped while it ran on); an end
+        record's outcome (and its reason, as ``reason``) wins over both."""
+        out = []
+        for ns, starts in sorted(self._starts.items()):
+            starts = sorted(starts, key=lambda e: e['start_ns'])
+            states = sorted(self._states.get(ns, ()))
+            commands = set(self._commands.get(ns, ()))
+            for i, e in enumerate(starts):
+                stop = starts[i + 1]['start_ns'] if i + 1 < len(starts) else None
+                lo = bisect.bisect_left(states, e['start_ns'])
+                hi = len(states) if stop is None else bisect.bisect_left(states, stop)
+                end = states[hi - 1] if hi > lo else e['start_ns']
+                cut = stop is None and end in commands
+                entry = {'namespace': ns, **e, 'end_ns': end, 'states': hi - lo,
+                         'outcome': 'cut short' if cut else 'ended'}
+                record = self._ends.get(ns, {}).get(e['start_ns'])
+                if record is not None:
+                    entry['outcome'] = record['outcome']
+                    if record['reason']:
+                        entry['reason'] = record['reason']
+                out.append(entry)
+        return out
+
+
+def select_episodes(episodes: list[dict], episode: int | None,
+                    namespace: str | None = None) -> list[dict]:
+    """The index entries of episode ``episode`` (all when None), in one namespace or all."""
+    chosen = [e for e in episodes if (episode is None or e['episode'] == episode)
+              and (namespace is None or e['namespace'] == namespace.rstrip('/'))]
+    if episode is not None and not chosen:
+        have = sorted({e['episode'] for e in episodes})
+        raise BagError(f'episode {episode} is not in the bag (episodes: '
+                       f'{_ranges(have) or "none"})')
+    return chosen
+
+
+def _ranges(values: list[int]) -> str:
+    if not values:
+        return ''
+    return f'{values[0]}..{values[-1]}' if values == list(range(values[0], values[-1] + 1)) \
+        else ', '.join(map(str, values))

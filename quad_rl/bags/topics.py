@@ -1,0 +1,76 @@
+"""What a bag holds: the loop topics and their types, the CDR helpers that read a message's
+stamp and a String's text, the ``episode`` topic's records, bag names, and :class:`BagError`,
+the one error of every bag module."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from functools import lru_cache
+
+LOOP_TOPICS = {
+    'odom': 'nav_msgs/msg/Odometry',
+    'rotor_speed': 'sensor_msgs/msg/JointState',
+    'rotor_cmd': 'sensor_msgs/msg/JointState',
+    'reward': 'sensor_msgs/msg/JointState',
+    'reward/description': 'std_msgs/msg/String',
+    'disturbance/wrench': 'geometry_msgs/msg/WrenchStamped',
+    'disturbance/wind': 'geometry_msgs/msg/Vector3Stamped',
+    'episode': 'std_msgs/msg/String',
+}
+"""Relative loop topic -> type: what the recorder records by default."""
+OTHER_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock'}
+"""Known topics that are not recorded by default (replay makes /clock from bag time)."""
+STAMPED_TYPES = {t for t in LOOP_TOPICS.values() if t != 'std_msgs/msg/String'}
+"""Types whose first field is a std_msgs/Header: their bag time is the header stamp."""
+LATCHED_TOPICS = {'reward/description'}
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be written or read; the message is one line."""
+
+
+@lru_cache(maxsize=1)
+def typestore():
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def split_topic(name: str) -> tuple[str, str]:
+    """('/ns', 'odom') for '/ns/odom'; ('', name) for a topic that is not a loop topic."""
+    for rel in sorted(LOOP_TOPICS, key=len, reverse=True):
+        if name == f'/{rel}' or name.endswith(f'/{rel}'):
+            return name[:-len(rel) - 1], rel
+    return '', name
+
+
+def header_stamp_ns(data) -> int:
+    """The header.stamp of a CDR message whose first field is a std_msgs/Header."""
+    fmt = '<iI' if data[1] & 1 else '>iI'
+    sec, nanosec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def string_data(data) -> str:
+    return typestore().deserialize_cdr(bytes(data), 'std_msgs/msg/String').data
+
+
+def episode_end_record(start_stamp_ns: int, end_stamp_ns: int, outcome: str,
+                       reason: str = '', episode: int | None = None) -> str:
+    """The JSON of an episode-end record on the ``episode`` topic (published by the learner
+    when it ends an episode early, e.g. 'cut short' because a node went quiet): it names the
+    episode by the stamp of its first state, so the index can find it."""
+    return json.dumps({'episode': episode, 'start_stamp_ns': int(start_stamp_ns),
+                       'end_stamp_ns': int(end_stamp_ns), 'outcome': outcome,
+                       'reason': reason})
+
+
+def episode_record_stamp_ns(info: dict) -> int:
+    """The bag time of an ``episode`` record: its episode's start, or for an end record, the
+    episode's last state."""
+    return int(info.get('end_stamp_ns', info['start_stamp_ns']))
+
+
+def default_bag_name() -> str:
+    return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
