@@ -12,6 +12,7 @@ from typing import Iterable
 
 from quad_rl.bags.index import EPISODES_KEY, EpisodeIndex
 from quad_rl.bags.topics import BagError, typestore
+from quad_rl.files import write_atomically
 
 
 def _qos_list(profiles):
@@ -73,9 +74,8 @@ def bag_metadata(files: list[dict], connections: Iterable, counts: dict[str, int
 
 def write_metadata(folder: Path, info: dict) -> None:
     """The bag's metadata.yaml (atomically: a reader sees it whole or not at all)."""
-    tmp = Path(folder) / '.metadata.yaml.tmp'
-    tmp.write_text(_yaml({'rosbag2_bagfile_information': info}), 'utf8')
-    os.replace(tmp, Path(folder) / 'metadata.yaml')
+    text = _yaml({'rosbag2_bagfile_information': info})
+    write_atomically(Path(folder) / 'metadata.yaml', lambda tmp: tmp.write_text(text, 'utf8'))
 
 
 class McapFile:
