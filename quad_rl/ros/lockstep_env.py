@@ -18,7 +18,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from quad_rl.bags import episode_end_record
+from quad_rl.bags.topics import episode_end_record
 from quad_rl.disturbance_params import flatten_parameters
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
