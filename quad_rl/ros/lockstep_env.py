@@ -10,12 +10,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import rclpy
-from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.bags.topics import episode_end_record
@@ -26,8 +24,7 @@ from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import RewardConfig
 from quad_rl.ros.peers import Peers
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
-                                  LockstepClient, env_namespace, odometry_to_state,
-                                  reward_values, stamp_ns)
+                                  LockstepClient, env_namespace, state_of)
 from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
 
@@ -102,8 +99,9 @@ class LockstepHoverEnv(gym.Env):
         self._last_obs = self._last_info = None
         self._end_records = False
 
-        self._state_msg: Odometry | None = None
-        self._reward_msgs: dict[int, JointState] = {}
+        self._state: tuple | None = None  # (stamp ns, pose, twist) of the newest state
+        self._rewards: dict[int, dict] = {}  # reward values by the stamp of their state
+        self._stamp = -1  # the stamp of the state the next command answers
         self._last_ns = -1
         self._waiting: Future | None = None
         self._episode_pub = self.node.create_publisher(String, EPISODE, LOOP_QOS)
@@ -157,19 +155,18 @@ class LockstepHoverEnv(gym.Env):
                 raise KeyboardInterrupt from None
             raise
 
-    def _on_odom(self, msg: Odometry) -> None:
-        if stamp_ns(msg.header.stamp) > self._last_ns:
-            self._state_msg = msg
+    def _on_odom(self, t: int, pose, twist) -> None:
+        if t > self._last_ns:
+            self._state = (t, pose, twist)
             self._check_complete()
 
-    def _on_reward(self, msg: JointState) -> None:
-        self._reward_msgs[stamp_ns(msg.header.stamp)] = msg
+    def _on_reward(self, t: int, values: dict) -> None:
+        self._rewards[t] = values
         self._check_complete()
 
     def _check_complete(self) -> None:
         if (self._waiting is not None and not self._waiting.done()
-                and self._state_msg is not None
-                and stamp_ns(self._state_msg.header.stamp) in self._reward_msgs):
+                and self._state is not None and self._state[0] in self._rewards):
             self._waiting.set_result(True)
 
     def _wait(self, future: Future, what, resend=None, busy_s: float = 0.0,
@@ -220,11 +217,10 @@ class LockstepHoverEnv(gym.Env):
 
     def _awaited(self) -> str:
         """What the step waits for that has not come: the state, or its reward."""
-        msg = self._state_msg
-        if msg is None or stamp_ns(msg.header.stamp) <= self._last_ns:
+        if self._state is None or self._state[0] <= self._last_ns:
             after = f' after t={self._last_ns * 1e-9:.3f} s' if self._last_ns >= 0 else ''
             return f'the state{after} (odom)'
-        return f'the reward for the state at t={stamp_ns(msg.header.stamp) * 1e-9:.3f} s'
+        return f'the reward for the state at t={self._state[0] * 1e-9:.3f} s'
 
     def _end_episode(self, outcome: str, reason: str) -> None:
         """Publish the end record of the running episode, so the bag shows its outcome."""
@@ -236,18 +232,17 @@ class LockstepHoverEnv(gym.Env):
         self._episode_start_ns = None
         self._end_records = True
 
-    def _next_state(self, resend=None):
-        """Wait for the first state newer than the last one and its reward."""
-        self._waiting = Future()
+    def _await_state(self, resend=None):
+        """Wait (``self._waiting`` must be set) for the first state newer than the last one
+        and its reward; returns the state and the reward values."""
         self._check_complete()
         self._wait(self._waiting, self._awaited, resend)
-        msg = self._state_msg
-        t = stamp_ns(msg.header.stamp)
-        self._last_ns = t
-        reward = reward_values(self._reward_msgs.pop(t))
-        for old in [k for k in self._reward_msgs if k < t]:
-            del self._reward_msgs[old]
-        return msg, odometry_to_state(msg), reward
+        t, pose, twist = self._state
+        self._last_ns = self._stamp = t
+        reward = self._rewards.pop(t)
+        for old in [k for k in self._rewards if k < t]:
+            del self._rewards[old]
+        return state_of(pose, twist), reward
 
     # -- gymnasium -----------------------------------------------------------------
 
@@ -269,9 +264,9 @@ class LockstepHoverEnv(gym.Env):
                 state = self._reset_graph(start, sim_seed)
                 break
             except NodeLost as exc:
-                if self._state_msg is not None and self._episode_start_ns is None:
+                if self._state is not None and self._episode_start_ns is None:
                     # The episode's first state came, its reward did not.
-                    self._episode_start_ns = stamp_ns(self._state_msg.header.stamp)
+                    self._episode_start_ns = self._state[0]
                 self._end_episode('cut short', str(exc))
                 if self.on_node_loss == 'stop' or attempt == 2:
                     self.node.get_logger().error(f'{exc}: stopping')
@@ -290,10 +285,9 @@ class LockstepHoverEnv(gym.Env):
         state (and its reward) starts the episode."""
         wait_for_known_subscribers(self.node, (self.client.cmd_pub,))
         # The newest sim time seen: a restarted simulator continues past it.
-        seen = max([self._last_ns, 0] + ([stamp_ns(self._state_msg.header.stamp)]
-                                         if self._state_msg is not None else []))
-        self._state_msg = None
-        self._reward_msgs.clear()
+        seen = max([self._last_ns, 0] + ([self._state[0]] if self._state is not None else []))
+        self._state = None
+        self._rewards.clear()
         self._episode_start_ns = None
         sim = {'seed': sim_seed, 'position_m': start.tolist()}
         if self._continue_graph:
@@ -310,21 +304,35 @@ class LockstepHoverEnv(gym.Env):
             if not done.done():
                 self.client.cancel()
         done.result()
-        self._msg, state, _ = self._next_state()
+        self._waiting = Future()
+        state, _ = self._await_state()
         self._continue_graph = False
         self._episode_start_ns = self._last_ns
         return state
 
     def step(self, action):
+        self.send_action(action)
+        return self.receive_step()
+
+    def send_action(self, action) -> None:
+        """The first half of :meth:`step`: publish the rotor command for the current state.
+        A vectorized env sends every env's action before it waits for any, so their
+        simulators step at the same time."""
         if not np.all(np.isfinite(action)):
             raise ValueError(f'action={np.asarray(action).tolist()} is invalid: expected '
                              'finite numbers in [-1, 1]')
         if self.peers.lost:
             raise RuntimeError('the episode was cut short (a node went quiet): call reset()')
-        cmd = self.client.command(self.task.rotor_speeds_rad_s(action), self._msg.header.stamp)
+        self._action = action
+        self._waiting = Future()
+        self._command = self.client.command(self.task.rotor_speeds_rad_s(action), self._stamp)
+
+    def receive_step(self):
+        """The second half of :meth:`step`: wait for the next state and its reward, and
+        return what step() returns."""
+        command = self._command
         try:
-            self._msg, state, reward = self._next_state(
-                resend=lambda: self.client.cmd_pub.publish(cmd))
+            state, reward = self._await_state(resend=lambda: self.client.cmd_pub.publish(command))
         except NodeLost as exc:
             return self._cut_short(exc)
         self._steps += 1
@@ -332,7 +340,7 @@ class LockstepHoverEnv(gym.Env):
         truncated = not terminated and self._steps >= self.task.max_steps
         info = self.task.info(state)
         info['env_reward'] = reward['env_reward']
-        obs = self.task.observe(state, action)
+        obs = self.task.observe(state, self._action)
         self._last_obs, self._last_info = obs, info
         return obs, float(reward['reward']), terminated, truncated, info
 

@@ -23,6 +23,7 @@ from sensor_msgs.msg import JointState
 from quad_rl.config import ConfigError
 from quad_rl.physics import QuadState
 from quad_rl.reward import NUM_EVALUATORS, RewardOutput
+from quad_rl.ros import cdr
 
 # -- names (relative to the graph's namespace, except /clock) -----------------------------
 
@@ -70,7 +71,10 @@ def env_namespace(index: int) -> str:
 
 def ticks_to_stamp(tick: int, freq_hz: int, stamp: Time | None = None) -> Time:
     """Sim time of physics tick ``tick`` as a ROS time, exact in integer nanoseconds."""
-    ns = tick * 1_000_000_000 // freq_hz
+    return ns_to_stamp(ticks_to_ns(tick, freq_hz), stamp)
+
+
+def ns_to_stamp(ns: int, stamp: Time | None = None) -> Time:
     stamp = stamp or Time()
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
     return stamp
@@ -80,71 +84,105 @@ def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-class OdometryWriter:
-    """Fills one reused Odometry message from a QuadState: pose in ``world``, twist in
-    ``base_link`` (REP-105)."""
-
-    def __init__(self):
-        self.msg = Odometry()
-        self.msg.header.frame_id = 'world'
-        self.msg.child_frame_id = 'base_link'
-
-    def fill(self, state: QuadState, stamp: Time) -> Odometry:
-        msg = self.msg
-        msg.header.stamp = stamp
-        pose, twist = msg.pose.pose, msg.twist.twist
-        pose.position.x, pose.position.y, pose.position.z = state.position_m.tolist()
-        q = state.quaternion_xyzw.tolist()
-        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
-        twist.linear.x, twist.linear.y, twist.linear.z = state.velocity_body_mps.tolist()
-        w = state.angular_velocity_rad_s.tolist()
-        twist.angular.x, twist.angular.y, twist.angular.z = w
-        return msg
+def ticks_to_ns(tick: int, freq_hz: int) -> int:
+    """Sim time of physics tick ``tick`` in integer nanoseconds."""
+    return tick * 1_000_000_000 // freq_hz
 
 
-def odometry_to_state(msg: Odometry, rotor_rpm: np.ndarray | None = None) -> QuadState:
-    pose, twist = msg.pose.pose, msg.twist.twist
-    o = pose.orientation
-    return QuadState(position_m=np.array([pose.position.x, pose.position.y, pose.position.z]),
-                     quaternion_xyzw=np.array([o.x, o.y, o.z, o.w]),
-                     velocity_body_mps=np.array([twist.linear.x, twist.linear.y,
-                                                 twist.linear.z]),
-                     angular_velocity_rad_s=np.array([twist.angular.x, twist.angular.y,
-                                                      twist.angular.z]),
+# The hot path (docs/design.md §2): odom, rotor_cmd and reward travel as CDR bytes
+# (quad_rl.ros.cdr), published and taken raw; the layouts are the standard types'.
+
+def encode_state(encoder: cdr.OdometryEncoder, stamp_ns: int, state: QuadState) -> bytes:
+    """A QuadState as odom bytes: pose in ``world``, twist in ``base_link`` (REP-105)."""
+    return encoder.encode(stamp_ns, state.position_m.tolist() + state.quaternion_xyzw.tolist(),
+                          state.velocity_body_mps.tolist() + state.angular_velocity_rad_s.tolist())
+
+
+def decode_state(data) -> tuple[int, tuple, tuple]:
+    """(stamp ns, pose (x, y, z, qx, qy, qz, qw), twist (vx, vy, vz, wx, wy, wz)) of odom
+    bytes; a one-line ValueError for a buffer that is not an Odometry."""
+    stamp, _, _, pose, twist = cdr.decode_odometry(data)
+    return stamp, pose, twist
+
+
+def state_of(pose, twist, rotor_rpm: np.ndarray | None = None) -> QuadState:
+    return QuadState(position_m=np.array(pose[:3]), quaternion_xyzw=np.array(pose[3:]),
+                     velocity_body_mps=np.array(twist[:3]),
+                     angular_velocity_rad_s=np.array(twist[3:]),
                      rotor_rpm=np.zeros(4) if rotor_rpm is None else rotor_rpm)
 
 
-def invalid_odometry_field(msg: Odometry) -> tuple[str, list[float]] | None:
-    """(name, values) of the first pose or twist field of ``msg`` with a NaN or infinite
-    value (what a node uses of an Odometry), or None if all are finite."""
-    pose, twist = msg.pose.pose, msg.twist.twist
-    p, o, v, w = pose.position, pose.orientation, twist.linear, twist.angular
-    for name, values in (('pose.pose.position', [p.x, p.y, p.z]),
-                         ('pose.pose.orientation', [o.x, o.y, o.z, o.w]),
-                         ('twist.twist.linear', [v.x, v.y, v.z]),
-                         ('twist.twist.angular', [w.x, w.y, w.z])):
+def invalid_state_field(pose, twist) -> tuple[str, list[float]] | None:
+    """(name, values) of the first odom pose or twist field with a NaN or infinite value
+    (what a node uses of an Odometry), or None if all are finite."""
+    for name, values in (('pose.pose.position', pose[:3]), ('pose.pose.orientation', pose[3:]),
+                         ('twist.twist.linear', twist[:3]), ('twist.twist.angular', twist[3:])):
         if not all(math.isfinite(x) for x in values):
-            return name, values
+            return name, list(values)
     return None
 
 
-def screen_odometry(logger, msg: Odometry, last_ns: int, consequence: str) -> tuple[int, bool]:
-    """The stamp of ``msg`` and whether an observer of the state (reward, disturbance) may use
-    it: a state not newer than ``last_ns`` is stale, from an earlier step or episode (sim time
-    never runs backwards; a warning), one with a NaN or infinite pose or twist is broken (an
-    error). Each gets one log line ending in ``consequence``. The caller counts a broken
-    state's stamp as seen, so a repeat of it is stale."""
-    t = stamp_ns(msg.header.stamp)
+def screen_state(logger, data, last_ns: int, consequence: str):
+    """(stamp, pose, twist, usable) of odom bytes for an observer of the state (reward,
+    disturbance): a state not newer than ``last_ns`` is stale, from an earlier step or
+    episode (sim time never runs backwards; a warning), one with a NaN or infinite pose or
+    twist or a broken buffer is an error. Each gets one log line ending in ``consequence``.
+    The caller counts a broken state's stamp as seen, so a repeat of it is stale; a buffer
+    that cannot be read has stamp -1."""
+    try:
+        t, pose, twist = decode_state(data)
+    except ValueError as exc:
+        logger.error(f'odom rejected: {exc}: {consequence}')
+        return -1, (), (), False
     if t <= last_ns:
         logger.warning(f'stale odom: header.stamp={t * 1e-9:.9f} s is not newer than the last '
                        f'state (t={last_ns * 1e-9:.9f} s): {consequence}')
-        return t, False
-    bad = invalid_odometry_field(msg)
+        return t, pose, twist, False
+    bad = invalid_state_field(pose, twist)
     if bad is not None:
         logger.error(f'odom at t={t * 1e-9:.6f} s rejected: {bad[0]}={bad[1]} is invalid: '
                      f'expected finite numbers: {consequence}')
-        return t, False
-    return t, True
+        return t, pose, twist, False
+    return t, pose, twist, True
+
+
+def decode_rotor_command(data) -> tuple[int, tuple]:
+    """(stamp ns, rotor speeds rad/s) of rotor_cmd bytes, or a one-line ValueError if it is
+    not a JointState or its names are not rotor_0..3 (empty names are accepted: the order is
+    then the contract)."""
+    stamp, _, names, _, velocity, _ = cdr.decode_joint_state(data, 'rotor_cmd')
+    if names and names != ROTOR_NAMES:
+        raise ValueError(f'rotor_cmd names {names} are invalid: expected {ROTOR_NAMES}')
+    return stamp, velocity
+
+
+def rotor_encoder() -> cdr.JointStateEncoder:
+    """rotor_cmd and rotor_speed bytes: rotor_0..3 with the speeds (rad/s) in ``velocity``."""
+    return cdr.JointStateEncoder(ROTOR_NAMES, 'velocity', len(ROTOR_NAMES))
+
+
+def reward_encoder() -> cdr.JointStateEncoder:
+    """reward bytes: REWARD_NAMES with the values in ``position``."""
+    return cdr.JointStateEncoder(REWARD_NAMES, 'position', len(REWARD_NAMES))
+
+
+def reward_record(out: RewardOutput) -> list[float]:
+    """One reward step's values in REWARD_NAMES order."""
+    return [float(out.reward), float(out.env_reward), *out.q_values.tolist(),
+            *out.weights.tolist()]
+
+
+def decode_reward(data) -> tuple[int, dict[str, float]]:
+    """(stamp ns, named values) of reward bytes, or a one-line ValueError."""
+    stamp, _, names, position, _, _ = cdr.decode_joint_state(data, 'reward')
+    return stamp, _reward_dict(names, position)
+
+
+def _reward_dict(names, values) -> dict[str, float]:
+    if list(names) != REWARD_NAMES or len(values) != len(REWARD_NAMES):
+        raise ValueError(f'reward message names {list(names)} with {len(values)} values are '
+                         f'invalid: expected {REWARD_NAMES}')
+    return dict(zip(REWARD_NAMES, values))
 
 
 def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointState:
@@ -153,15 +191,6 @@ def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointSta
     msg.header.stamp = stamp
     msg.velocity = np.asarray(rad_s, float).tolist()
     return msg
-
-
-def rotor_command_from_message(msg: JointState) -> np.ndarray:
-    """The rotor speeds (rad/s) of a rotor_cmd JointState, or a one-line ValueError if its
-    names are not rotor_0..3 (empty names are accepted: the order is then the contract)."""
-    if msg.name and list(msg.name) != ROTOR_NAMES:
-        raise ValueError(f'rotor_cmd names {list(msg.name)} are invalid: expected '
-                         f'{ROTOR_NAMES}')
-    return np.asarray(msg.velocity, dtype=float)
 
 
 def parameter(name: str, value) -> Parameter:
@@ -187,22 +216,10 @@ def parameter_value(param: Parameter):
     return list(value) if not isinstance(value, (bool, int, float, str, type(None))) else value
 
 
-def reward_message(out: RewardOutput, stamp, msg: JointState | None = None) -> JointState:
-    """One reward step as the ``reward`` topic's JointState: REWARD_NAMES in ``name``, the
-    values in that order in ``position``."""
-    msg = msg or JointState(name=list(REWARD_NAMES))
-    msg.header.stamp = stamp
-    msg.position = [float(out.reward), float(out.env_reward), *out.q_values.tolist(),
-                    *out.weights.tolist()]
-    return msg
-
-
 def reward_values(msg: JointState) -> dict[str, float]:
-    """The named values of a ``reward`` message, or a one-line ValueError."""
-    if list(msg.name) != REWARD_NAMES or len(msg.position) != len(REWARD_NAMES):
-        raise ValueError(f'reward message names {list(msg.name)} with {len(msg.position)} '
-                         f'values are invalid: expected {REWARD_NAMES}')
-    return dict(zip(REWARD_NAMES, msg.position))
+    """The named values of a ``reward`` message object (a subscriber that takes messages,
+    not bytes), or a one-line ValueError."""
+    return _reward_dict(msg.name, msg.position)
 
 
 # -- reset requests -----------------------------------------------------------------------
@@ -301,9 +318,11 @@ class ResetCall:
 class LockstepClient:
     """The learner's side of the lockstep protocol, shared by the controller node and the graph
     env: the rotor_cmd publisher, the odom (and reward) subscriptions, and the reset clients.
-    :meth:`missing` names the endpoints not matched yet; :meth:`reset` resets the peers
-    (``peer_resets``, in order) before the simulator, whose first state starts the episode;
-    :meth:`command` answers a state with rotor speeds stamped with that state's time."""
+    Odom and reward are taken as bytes and handed over decoded: ``on_odom(stamp_ns, pose,
+    twist)``, ``on_reward(stamp_ns, values)``. :meth:`missing` names the endpoints not
+    matched yet; :meth:`reset` resets the peers (``peer_resets``, in order) before the
+    simulator, whose first state starts the episode; :meth:`command` answers a state with
+    rotor speeds stamped with that state's time."""
 
     def __init__(self, node: Node, on_odom: Callable, on_reward: Callable | None = None,
                  peer_resets: Sequence[str] = (), command_subscribers: int = 1,
@@ -311,14 +330,32 @@ class LockstepClient:
         self.node = node
         self.command_subscribers = command_subscribers
         self.answer_s, self.attempts = answer_s, attempts
+        self._on_odom, self._on_reward = on_odom, on_reward
         self.cmd_pub = node.create_publisher(JointState, ROTOR_CMD, LOOP_QOS)
-        self.odom_sub = node.create_subscription(Odometry, ODOM, on_odom, LOOP_QOS)
-        self.reward_sub = (None if on_reward is None else
-                           node.create_subscription(JointState, REWARD, on_reward, LOOP_QOS))
+        self.odom_sub = node.create_subscription(Odometry, ODOM, self._take_odom, LOOP_QOS,
+                                                 raw=True)
+        self.reward_sub = (None if on_reward is None else node.create_subscription(
+            JointState, REWARD, self._take_reward, LOOP_QOS, raw=True))
         self.sim_reset = node.create_client(SetParameters, SIM_RESET)
         self.peer_resets = [node.create_client(SetParameters, name) for name in peer_resets]
-        self._cmd = rotor_message(np.zeros(4), Time())
+        self._encoder = rotor_encoder()
         self._calls: list[ResetCall] = []
+
+    def _take_odom(self, data: bytes) -> None:
+        try:
+            stamp, pose, twist = decode_state(data)
+        except ValueError as exc:
+            self.node.get_logger().error(f'odom ignored: {exc}')
+            return
+        self._on_odom(stamp, pose, twist)
+
+    def _take_reward(self, data: bytes) -> None:
+        try:
+            stamp, values = decode_reward(data)
+        except ValueError as exc:
+            self.node.get_logger().error(f'reward ignored: {exc}')
+            return
+        self._on_reward(stamp, values)
 
     def missing(self) -> list[str]:
         """What the graph does not offer yet, for a one-line error."""
@@ -369,9 +406,9 @@ class LockstepClient:
             call.cancel()
         self._calls = []
 
-    def command(self, rad_s, stamp: Time) -> JointState:
-        """Publish the rotor speeds (rad/s) for the state stamped ``stamp``; returns the
-        message (re-publish it to re-send the command)."""
-        msg = rotor_message(rad_s, stamp, self._cmd)
-        self.cmd_pub.publish(msg)
-        return msg
+    def command(self, rad_s, stamp_ns: int) -> bytes:
+        """Publish the rotor speeds (rad/s) for the state stamped ``stamp_ns``; returns the
+        message's bytes (publish them again to re-send the command)."""
+        data = self._encoder.encode(stamp_ns, rad_s)
+        self.cmd_pub.publish(data)
+        return data

@@ -7,7 +7,6 @@ import dataclasses
 import sys
 import time
 
-from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -17,7 +16,7 @@ from quad_rl.pid_control import CascadedPid, PidConfig
 from quad_rl.pilot import PolicyPilot
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
-                                  odometry_to_state, stamp_ns)
+                                  state_of)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
 # A reset call with no answer after RESET_ANSWER_S s is made again, RESET_ATTEMPTS in all.
@@ -116,23 +115,20 @@ class ControllerNode(Node):
             self.get_logger().error(str(error))
             self._finish(1)
 
-    def _on_odom(self, msg: Odometry) -> None:
-        t = stamp_ns(msg.header.stamp)
+    def _on_odom(self, t: int, pose, twist) -> None:
         if not self._active or t <= self._last_stamp:
             return
         self._last_stamp = t
         if self._steps == self.episode_cfg.episode_steps:
-            self._end_episode(msg)
+            self._end_episode(pose)
             return
-        rad_s = self.pilot.compute(odometry_to_state(msg))
-        self.client.command(rad_s, msg.header.stamp)
+        self.client.command(self.pilot.compute(state_of(pose, twist)), t)
         self._steps += 1
 
-    def _end_episode(self, msg: Odometry) -> None:
+    def _end_episode(self, pose) -> None:
         self._active = False
-        p = msg.pose.pose.position
         self.get_logger().info(f'episode {self._episode} done after {self._steps} steps at '
-                               f'({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m')
+                               f'({pose[0]:.3f}, {pose[1]:.3f}, {pose[2]:.3f}) m')
         self._episode += 1
         if self.episode_cfg.episodes and self._episode >= self.episode_cfg.episodes:
             self._finish(0)

@@ -19,8 +19,8 @@ from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ro
 from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
 from quad_rl.physics import SimConfig
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, ODOM, WIND, WRENCH,
-                                  answer_reset, odometry_to_state, parameter_value,
-                                  parse_reset, screen_odometry)
+                                  answer_reset, ns_to_stamp, parameter_value, parse_reset,
+                                  screen_state, state_of)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
 # The control period the models step by comes from the simulator's rates, declared under the
@@ -86,7 +86,8 @@ class DisturbanceNode(Node):
         self._wind.header.frame_id = 'world'
         self._wrench_pub = self.create_publisher(WrenchStamped, WRENCH, LOOP_QOS)
         self._wind_pub = self.create_publisher(Vector3Stamped, WIND, LOOP_QOS)
-        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS)
+        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
+                                                  raw=True)
         # The reset service appears only once the simulator is connected both ways: the
         # simulator publishes an episode's first state once, and waits for our answer to it.
         self._match_timer = self.create_timer(0.02, self._offer_reset)
@@ -137,10 +138,11 @@ class DisturbanceNode(Node):
         wait_for_known_subscribers(self, (self._wrench_pub, self._wind_pub))
         return answer_reset(self, response)
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
         # Stepping the models on an old state would shift the whole series; a broken one
         # never reaches them.
-        t_ns, usable = screen_odometry(self.get_logger(), msg, self._last_ns, 'no disturbance')
+        t_ns, pose, twist, usable = screen_state(self.get_logger(), data, self._last_ns,
+                                                 'no disturbance')
         if not usable:
             self._last_ns = max(self._last_ns, t_ns)  # a broken state's stamp is used up
             return
@@ -152,13 +154,14 @@ class DisturbanceNode(Node):
         # jitter by 1 ns with the episode's start; k dt makes the series a function of (seed,
         # episode, step) alone, the same as quad-rl disturbances samples.
         step = round((t_ns - self._episode_start_ns) * 1e-9 / self.dt_s)
-        state = odometry_to_state(msg)
+        state = state_of(pose, twist)
         force_n, wind_mps = self.disturbance.step(
             step * self.dt_s, DisturbanceInput(state.position_m, state.velocity_mps))
-        self._wrench.header.stamp = msg.header.stamp
+        stamp = ns_to_stamp(t_ns)
+        self._wrench.header.stamp = stamp
         f = self._wrench.wrench.force
         f.x, f.y, f.z = force_n.tolist()
-        self._wind.header.stamp = msg.header.stamp
+        self._wind.header.stamp = stamp
         w = self._wind.vector
         w.x, w.y, w.z = wind_mps.tolist()
         self._wrench_pub.publish(self._wrench)

@@ -55,8 +55,8 @@ from quad_rl.files import write_atomically
 from quad_rl.reward import MultiPidReward, RewardConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, ODOM, REWARD,
-                                  REWARD_DESCRIPTION, REWARD_NAMES, REWARD_RESET, answer_reset,
-                                  parse_reset, reward_message, screen_odometry)
+                                  REWARD_DESCRIPTION, REWARD_RESET, answer_reset, parse_reset,
+                                  reward_encoder, reward_record, screen_state)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
 
@@ -120,10 +120,11 @@ class RewardNode(Node):
         self._last_stamp = -1
         self._last_reset: dict | None = None
         self._saved = False
-        self._msg = JointState(name=list(REWARD_NAMES))
+        self._encoder = reward_encoder()
         self._reward_pub = self.create_publisher(JointState, REWARD, LOOP_QOS)
         self._description_pub = self.create_publisher(String, REWARD_DESCRIPTION, LATCHED_QOS)
-        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS)
+        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
+                                                  raw=True)
         self._reset_service = None
         self._match_timer = self.create_timer(0.02, self._offer_reset)
         self._publish_description()
@@ -211,20 +212,19 @@ class RewardNode(Node):
 
     # -- lockstep --------------------------------------------------------------------
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
         # A second simulator or a replay can send old states; a broken one never reaches the
         # evaluators.
-        t, usable = screen_odometry(self.get_logger(), msg, self._last_stamp, 'no reward')
+        t, pose, _, usable = screen_state(self.get_logger(), data, self._last_stamp, 'no reward')
         self._last_stamp = max(self._last_stamp, t)
         if not usable:
             return
-        p = msg.pose.pose.position
         try:
-            out = self.reward.step((p.x, p.y, p.z))
+            out = self.reward.step(pose[:3])
         except (ValueError, FloatingPointError) as exc:
             self.get_logger().error(f'no reward for the odom at t={t * 1e-9:.6f} s: {exc}')
             return
-        self._reward_pub.publish(reward_message(out, msg.header.stamp, self._msg))
+        self._reward_pub.publish(self._encoder.encode(t, reward_record(out)))
 
     def destroy_node(self):
         if not self._saved:

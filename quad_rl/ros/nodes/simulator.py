@@ -20,11 +20,11 @@ from std_msgs.msg import String
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters, validating_callback
+from quad_rl.ros import cdr
 from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS, ODOM,
                                   ROTOR_CMD, ROTOR_SPEED, SIM_RESET, START_FIELDS, WIND, WRENCH,
-                                  OdometryWriter, answer_reset, parse_reset,
-                                  rotor_command_from_message, rotor_message, stamp_ns,
-                                  ticks_to_stamp)
+                                  answer_reset, decode_rotor_command, encode_state, parse_reset,
+                                  rotor_encoder, stamp_ns, ticks_to_ns, ticks_to_stamp)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wait_until
 
 
@@ -81,15 +81,15 @@ class SimulatorNode(Node):
         self._clock_pub = self.create_publisher(Clock, CLOCK, LOOP_QOS)
         self._episode_pub = self.create_publisher(String, EPISODE, LOOP_QOS)
         self._resets = 0
-        self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_QOS)
+        self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_QOS, raw=True)
         if self.node_cfg.wait_for_disturbance:
             self.create_subscription(WrenchStamped, WRENCH,
                                      lambda m: self._on_disturbance(self._wrench, m), LOOP_QOS)
             self.create_subscription(Vector3Stamped, WIND,
                                      lambda m: self._on_disturbance(self._wind, m), LOOP_QOS)
         self.create_service(SetParameters, SIM_RESET, self._on_reset)
-        self._odom = OdometryWriter()
-        self._rotor_msg = rotor_message(np.zeros(4), self._stamp())
+        self._odom = cdr.OdometryEncoder()
+        self._rotor = rotor_encoder()
         self._clock_msg = Clock()
         self.get_logger().info(
             f'simulator ready: {self.cfg.pyb_freq_hz} Hz physics, {self.cfg.ctrl_freq_hz} Hz '
@@ -101,8 +101,9 @@ class SimulatorNode(Node):
         """Accepted parameter changes rebuild the simulator at the next reset."""
         self._pending_cfg = cfg
 
-    def _stamp(self):
-        return ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
+    def _now(self) -> int:
+        """Sim time of the current state, ns."""
+        return ticks_to_ns(self._tick, self.cfg.pyb_freq_hz)
 
     # -- episode protocol ------------------------------------------------------------
 
@@ -129,7 +130,7 @@ class SimulatorNode(Node):
         self._tick += self.cfg.substeps
         self._episode_started = True
         self._command = None
-        now = stamp_ns(self._stamp())
+        now = self._now()
         self._prune(now)
         wait_until(lambda: self._odom_pub.get_subscription_count()
                    >= self.node_cfg.odom_subscribers, 2.0)
@@ -143,9 +144,13 @@ class SimulatorNode(Node):
 
     # -- lockstep --------------------------------------------------------------------
 
-    def _on_command(self, msg: JointState) -> None:
-        now = stamp_ns(self._stamp())
-        t = stamp_ns(msg.header.stamp)
+    def _on_command(self, data: bytes) -> None:
+        now = self._now()
+        try:
+            t, rad_s = decode_rotor_command(data)
+        except ValueError as exc:
+            self.get_logger().error(f'rotor_cmd rejected: {exc}')
+            return
         if not self._episode_started:
             self.get_logger().warning('rotor_cmd before the first reset: ignored')
             return
@@ -155,7 +160,7 @@ class SimulatorNode(Node):
                                       f'the current state is at t={now * 1e-9:.9f} s: ignored')
             return
         try:
-            command = self.sim.check_command(rotor_command_from_message(msg))
+            command = self.sim.check_command(rad_s)
         except ValueError as exc:
             self.get_logger().error(f'rotor_cmd for t={t * 1e-9:.6f} s rejected: {exc}')
             return
@@ -177,14 +182,14 @@ class SimulatorNode(Node):
                 self.get_logger().error(f'disturbance/{topic} for t={t * 1e-9:.6f} s rejected: '
                                         f'{name}={xyz} is invalid: expected finite numbers')
                 return
-        if t >= stamp_ns(self._stamp()):
+        if t >= self._now():
             store[t] = msg
             self._try_step()
 
     def _try_step(self) -> None:
         if self._command is None:
             return
-        now = stamp_ns(self._stamp())
+        now = self._now()
         if self.node_cfg.wait_for_disturbance:
             wrench, wind = self._wrench.get(now), self._wind.get(now)
             if wrench is None or wind is None:
@@ -199,7 +204,7 @@ class SimulatorNode(Node):
         command, self._command = self._command, None
         state = self.sim.advance(command)
         self._tick += self.cfg.substeps
-        self._prune(stamp_ns(self._stamp()))
+        self._prune(self._now())
         self._publish(state)
 
     def _prune(self, now: int) -> None:
@@ -208,12 +213,13 @@ class SimulatorNode(Node):
                 del store[t]
 
     def _publish(self, state) -> None:
-        stamp = self._stamp()
-        self._clock_msg.clock = stamp
+        # The state first: the learner and the observers wait for it; rotor_speed and /clock
+        # nobody in the loop waits for.
+        now = self._now()
+        self._odom_pub.publish(encode_state(self._odom, now, state))
+        self._rotor_pub.publish(self._rotor.encode(now, (state.rotor_rpm * RPM_TO_RAD_S).tolist()))
+        self._clock_msg.clock = ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
         self._clock_pub.publish(self._clock_msg)
-        self._odom_pub.publish(self._odom.fill(state, stamp))
-        self._rotor_pub.publish(rotor_message(state.rotor_rpm * RPM_TO_RAD_S, stamp,
-                                              self._rotor_msg))
 
     def destroy_node(self):
         self.sim.close()
