@@ -17,11 +17,11 @@ import numpy as np
 from quad_rl.config import ConfigError, load_ros_yaml, split_params
 
 
-def graph_env_factory(cfg, index: int, log_dir: Path):
-    """The training envs over the ROS graph (see quad_rl.training.EnvFactory), imported only
-    when a graph run asks for them."""
-    from quad_rl.ros.lockstep_env import graph_env_factory as ros_factory
-    return ros_factory(cfg, index, log_dir)
+def graph_vec_env(cfg, log_dir: Path):
+    """The training envs over the ROS graph (see quad_rl.training.VecEnvFactory), imported
+    only when a graph run asks for them."""
+    from quad_rl.ros.lockstep_env import graph_vec_env as ros_vec_env
+    return ros_vec_env(cfg, log_dir)
 
 
 def _fly(args) -> int:
@@ -86,7 +86,7 @@ def _train(args) -> int:
     try:
         # Every loop topic of every env into one bag, started before the graph.
         with recorder:
-            train(cfg, Path(args.out), run_dir=run_dir, graph_env_factory=graph_env_factory)
+            train(cfg, Path(args.out), run_dir=run_dir, graph_vec_env=graph_vec_env)
     except KeyboardInterrupt:
         print('interrupted: the latest checkpoint is in the run folder (--resume it)',
               file=sys.stderr)
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         return disturbances_main(argv[1:])
     if argv[:1] == ['experiment']:
         from quad_rl.experiments.cli import main as experiment_main
-        return experiment_main(argv[1:], graph_env_factory=graph_env_factory)
+        return experiment_main(argv[1:], graph_vec_env=graph_vec_env)
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:])

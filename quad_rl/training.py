@@ -11,7 +11,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import yaml
@@ -27,14 +27,15 @@ STOP = threading.Event()
 # One row per finished training episode (episodes.csv): the env metric beside the own reward.
 EPISODE_COLUMNS = ('timesteps', 'env', 'length', 'reward_return', 'env_return',
                    'mean_distance_m', 'final_distance_m')
-# (cfg, env index, log folder) -> a function making that env: how train() gets its envs.
-EnvFactory = Callable[[TrainConfig, int, Path], Callable]
+# (cfg, log folder) -> the run's cfg.n_envs envs as one SB3 VecEnv: how train() gets a graph's.
+VecEnvFactory = Callable[[TrainConfig, Path], Any]
 
 
-def in_process_factory(cfg: TrainConfig, index: int, log_dir: Path):
-    """The in-process envs (graph in-process): every index the same task, seeded apart by
-    the VecEnv."""
-    return lambda: in_process_env(cfg)
+def in_process_vec_env(cfg: TrainConfig, log_dir: Path):
+    """The envs of graph in-process: cfg.n_envs of the same task, seeded apart by the VecEnv
+    (env i with seed + i)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    return DummyVecEnv([lambda: in_process_env(cfg) for _ in range(cfg.n_envs)])
 
 
 def request_stop(*_) -> None:
@@ -96,29 +97,28 @@ def read_episode_log(path: Path) -> np.ndarray:
 
 
 def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
-          progress: bool = True, graph_env_factory: EnvFactory | None = None) -> Path:
+          progress: bool = True, graph_vec_env: VecEnvFactory | None = None) -> Path:
     """Train in ``run_dir`` (default: a new folder under ``out_root``), continuing from its
     latest checkpoint if it has one; checkpoints every ``checkpoint_every_steps`` and on
     Ctrl-C; returns the run folder holding final.zip, eval.json and eval.png. The envs are
-    in process for graph in-process; a graph run makes them with ``graph_env_factory``, the
-    ROS side's (``quad_rl.ros.lockstep_env.graph_env_factory``, which quad-rl passes)."""
+    in process for graph in-process; a graph run makes them with ``graph_vec_env``, the ROS
+    side's (``quad_rl.ros.lockstep_env.graph_vec_env``, which quad-rl passes)."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    env_factory = in_process_factory if cfg.graph == 'in-process' else graph_env_factory
-    if env_factory is None:
-        raise ConfigError(f'graph={cfg.graph!r} needs the env factory of the ROS side '
-                          '(quad_rl.ros.lockstep_env.graph_env_factory): expected '
-                          'graph=in-process or a graph_env_factory')
+    make_vec_env = in_process_vec_env if cfg.graph == 'in-process' else graph_vec_env
+    if make_vec_env is None:
+        raise ConfigError(f'graph={cfg.graph!r} needs the envs of the ROS side '
+                          '(quad_rl.ros.lockstep_env.graph_vec_env): expected '
+                          'graph=in-process or a graph_vec_env')
     torch.set_num_threads(cfg.torch_threads)
     set_random_seed(cfg.seed)
     run_dir = run_dir or run_dir_for(cfg, out_root)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(yaml.safe_dump(dataclasses.asdict(cfg)))
-    venv = VecMonitor(DummyVecEnv([env_factory(cfg, i, run_dir / 'logs')
-                                   for i in range(cfg.n_envs)]))
+    venv = VecMonitor(make_vec_env(cfg, run_dir / 'logs'))
     venv.seed(cfg.seed)
     vecnorm = None
     algo = algorithm_class(cfg.algo)

@@ -129,3 +129,18 @@ def test_a_broken_buffer_is_a_one_line_error(kind, damage):
 def test_values_of_the_wrong_number_are_refused():
     with pytest.raises(ValueError, match='3 values'):
         cdr.JointStateEncoder(ROTOR_NAMES, 'velocity', 4).encode(0, [1.0] * 3)
+
+
+def test_the_fast_path_reads_only_its_own_layout_and_agrees_with_the_full_decoder():
+    values = [0.5 * i - 1 for i in range(12)]
+    enc = cdr.JointStateEncoder(REWARD_NAMES, 'position', 12)
+    data = enc.encode(STAMP_NS, values)
+    assert enc.match(data) == (STAMP_NS, tuple(values))
+    assert cdr.decode_joint_state(data)[3] == tuple(values)
+    other = cdr.JointStateEncoder(REWARD_NAMES[:-1] + ['other'], 'position', 12)
+    assert enc.match(other.encode(STAMP_NS, values)) is None  # another name: the full decoder
+    assert enc.match(data[:-8]) is None and enc.match(data + bytes(64)) is None
+    odom = cdr.OdometryEncoder()
+    pose, twist = (1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0), (4.0, 5.0, 6.0, 7.0, 8.0, 9.0)
+    assert odom.match(odom.encode(STAMP_NS, pose, twist)) == (STAMP_NS, pose, twist)
+    assert cdr.OdometryEncoder('map').match(odom.encode(STAMP_NS, pose, twist)) is None

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-from quad_rl.ros.lockstep_env import LockstepHoverEnv
 from quad_rl.reward import RewardConfig
+from quad_rl.ros.lockstep_env import LockstepHoverEnv, LockstepVecEnv
 
 TASK = HoverTaskConfig(episode_s=1.5)
 REWARD = RewardConfig(mode='frozen')
@@ -91,6 +92,45 @@ def test_two_namespaced_graphs_each_match_their_own_twin(ros_env, ros_namespace)
     finally:
         for env in envs:
             env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('mode', ['composed', 'processes'])
+def test_the_vectorized_graph_env_matches_three_in_process_envs(ros_env, ros_namespace, mode,
+                                                                tmp_path):
+    # Short episodes and a disturbance: auto-resets, per-env seeds and both channels cross
+    # the wire while three graphs step at once.
+    task = HoverTaskConfig(episode_s=0.5)
+    disturbance = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.02] * 3}}
+
+    def graph(i: int):
+        return lambda: LockstepHoverEnv(task, reward=REWARD, mode=mode, log_dir=tmp_path,
+                                        namespace=f'{ros_namespace}/quad_{i}',
+                                        disturbance=disturbance)
+    vec = LockstepVecEnv([graph(i) for i in range(3)])
+    twin = DummyVecEnv([lambda: HoverEnv(task, reward=REWARD, disturbance=disturbance)
+                        for _ in range(3)])
+    try:
+        vec.seed(7)
+        twin.seed(7)
+        obs, ref = vec.reset(), twin.reset()
+        assert np.array_equal(obs, ref) and not np.array_equal(obs[0], obs[1])
+        ends = np.zeros(3, int)
+        for k in range(60):
+            actions = 0.3 * np.sin(0.2 * k + np.arange(12).reshape(3, 4))
+            obs, rewards, dones, infos = vec.step(actions)
+            ref, ref_rewards, ref_dones, ref_infos = twin.step(actions)
+            assert np.array_equal(obs, ref) and np.array_equal(rewards, ref_rewards)
+            assert np.array_equal(dones, ref_dones)
+            for info, ref_info in zip(infos, ref_infos):
+                assert ('terminal_observation' in info) == ('terminal_observation' in ref_info)
+                if 'terminal_observation' in ref_info:
+                    assert np.array_equal(info['terminal_observation'],
+                                          ref_info['terminal_observation'])
+            ends += dones
+        assert np.all(ends >= 3)
+    finally:
+        vec.close()
 
 
 def test_graph_env_passes_the_sb3_env_checker(ros_env, ros_namespace):

@@ -13,8 +13,8 @@ from quad_rl.experiments.plan import load_experiment, plan, shipped_names
 from quad_rl.experiments.runner import run_experiment, run_job
 
 
-def main(argv=None, graph_env_factory=None) -> int:
-    """``quad-rl experiment``; ``graph_env_factory`` makes a graph run's envs (the command
+def main(argv=None, graph_vec_env=None) -> int:
+    """``quad-rl experiment``; ``graph_vec_env`` makes a graph run's envs (the command
     line passes the ROS side's)."""
     parser = argparse.ArgumentParser(
         prog='quad-rl experiment', description='Run one of the paper\'s studies: every run of '
@@ -32,7 +32,7 @@ def main(argv=None, graph_env_factory=None) -> int:
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
     if args.job:
-        return run_job(Path(args.job), graph_env_factory)
+        return run_job(Path(args.job), graph_vec_env)
     try:
         if not args.config:
             raise ConfigError('config is missing: expected an experiment YAML or one of '

@@ -111,7 +111,7 @@ def bench_ppo(steps: int, graph: str) -> float:
     from pathlib import Path
 
     from quad_rl.processes import apply_ros_environment
-    from quad_rl.ros.lockstep_env import graph_env_factory
+    from quad_rl.ros.lockstep_env import graph_vec_env
     from quad_rl.train_config import TrainConfig
     from quad_rl.training import train
     if graph != 'in-process':
@@ -119,7 +119,7 @@ def bench_ppo(steps: int, graph: str) -> float:
     cfg = TrainConfig(graph=graph, total_timesteps=steps, eval_seeds=[10000],
                       checkpoint_every_steps=steps)
     with tempfile.TemporaryDirectory() as tmp:
-        run = train(cfg, Path(tmp), progress=False, graph_env_factory=graph_env_factory)
+        run = train(cfg, Path(tmp), progress=False, graph_vec_env=graph_vec_env)
         import json
         return json.loads((run / 'eval.json').read_text())['train_steps_per_s']
 

@@ -116,6 +116,28 @@ def _put_stamp(buf: bytearray, offset: int, stamp_ns: int) -> None:
     _STAMP.pack_into(buf, offset, *divmod(stamp_ns, 1_000_000_000))
 
 
+def _match(template: bytes, stamp_at: int, values_at: int, values: struct.Struct, data,
+           other_at: int | None = None, other: struct.Struct | None = None):
+    """The fast path of a decoder: (stamp ns, values) when ``data`` has ``template``'s bytes
+    everywhere but the stamp and the value fields (so the same strings, counts and zero
+    padding), else None."""
+    n = len(template)
+    if not n <= len(data) <= n + TAIL_SLACK or bytes(data[:stamp_at]) != template[:stamp_at]:
+        return None
+    fields = [(stamp_at, _STAMP.size), (values_at, values.size)]
+    if other is not None:
+        fields.append((other_at, other.size))
+    at = stamp_at
+    for start, size in sorted(fields):
+        if bytes(data[at:start]) != template[at:start]:
+            return None
+        at = start + size
+    if bytes(data[at:n]) != template[at:n]:
+        return None
+    sec, nanosec = _STAMP.unpack_from(data, stamp_at)
+    return sec * 1_000_000_000 + nanosec, values.unpack_from(data, values_at)
+
+
 class JointStateEncoder:
     """JointState bytes for fixed names and numbers of values: the layout is built once and
     each message only writes its stamp and values. ``field`` is which of position, velocity
@@ -148,6 +170,11 @@ class JointStateEncoder:
         self._values.pack_into(buf, self._values_at, *values)
         return bytes(buf)
 
+    def match(self, data) -> tuple[int, tuple] | None:
+        """(stamp ns, values) of bytes in exactly this encoder's layout (what it wrote, or any
+        writer that zeroes its padding), else None: then decode_joint_state reads them."""
+        return _match(self._template, self._stamp_at, self._values_at, self._values, data)
+
 
 def decode_joint_state(data, what: str = 'JointState'):
     """(stamp ns, frame_id, names, position, velocity, effort) of JointState bytes."""
@@ -174,6 +201,15 @@ class OdometryEncoder:
         w.doubles([0.0] * 36)
         self._template = bytes(w.buf)
         self.padding = frozenset(w.padding)
+
+    def match(self, data) -> tuple[int, tuple, tuple] | None:
+        """(stamp ns, pose, twist) of bytes in exactly this encoder's layout (zero
+        covariances), else None: then decode_odometry reads them."""
+        hit = _match(self._template, self._stamp_at, self._pose_at, _POSE_TWIST, data,
+                     self._twist_at, _VECTORS)
+        if hit is None:
+            return None
+        return hit[0], hit[1], _VECTORS.unpack_from(data, self._twist_at)
 
     def encode(self, stamp_ns: int, pose: Sequence[float], twist: Sequence[float]) -> bytes:
         """``pose``: x, y, z, qx, qy, qz, qw; ``twist``: vx, vy, vz, wx, wy, wz."""

@@ -3,6 +3,7 @@ state and returns when the next state and its reward have arrived, never an olde
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from pathlib import Path
@@ -14,6 +15,7 @@ from rclpy.duration import Duration
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
+from stable_baselines3.common.vec_env import DummyVecEnv
 from std_msgs.msg import String
 
 from quad_rl.bags.topics import episode_end_record
@@ -376,16 +378,38 @@ def _text(what) -> str:
     return what() if callable(what) else what
 
 
-def graph_env_factory(cfg: TrainConfig, index: int, log_dir: Path | None = None):
-    """The index-th training env of a graph run (quad_rl.training.EnvFactory): a
-    LockstepHoverEnv driving the simulator/reward(/disturbance) nodes of
-    ``env_namespace(index)``, started per ``cfg.graph``."""
+class LockstepVecEnv(DummyVecEnv):
+    """N lockstep envs stepped together: every env's command is published before any env's
+    answer is awaited, so their simulators (and reward nodes) step at the same time, as N
+    processes each over graph processes. Otherwise exactly DummyVecEnv: the same seeds (env
+    i with seed + i), auto-reset with ``terminal_observation`` in the info and the reset state
+    as the returned observation, so each env's trajectory is the one it has alone."""
+
+    def step_wait(self):
+        for env, action in zip(self.envs, self.actions):
+            env.send_action(action)
+        for i, env in enumerate(self.envs):
+            obs, self.buf_rews[i], terminated, truncated, self.buf_infos[i] = env.receive_step()
+            self.buf_dones[i] = terminated or truncated
+            self.buf_infos[i]['TimeLimit.truncated'] = truncated and not terminated
+            if self.buf_dones[i]:
+                self.buf_infos[i]['terminal_observation'] = obs
+                obs, self.reset_infos[i] = env.reset()
+            self._save_obs(i, obs)
+        return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
+                copy.deepcopy(self.buf_infos))
+
+
+def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> LockstepVecEnv:
+    """The training envs of a graph run (quad_rl.training.VecEnvFactory): ``cfg.n_envs``
+    LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of
+    ``env_namespace(i)``, started per ``cfg.graph``."""
     task, sim, reward = cfg.configs()
 
-    def make() -> LockstepHoverEnv:
-        return LockstepHoverEnv(task, sim, reward, mode=cfg.graph,
-                                namespace=env_namespace(index), log_dir=log_dir,
-                                disturbance=cfg.disturbance or None,
-                                on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
-                                step_timeout_s=cfg.step_timeout_s)
-    return make
+    def make(index: int):
+        return lambda: LockstepHoverEnv(
+            task, sim, reward, mode=cfg.graph, namespace=env_namespace(index),
+            log_dir=log_dir, disturbance=cfg.disturbance or None,
+            on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
+            step_timeout_s=cfg.step_timeout_s)
+    return LockstepVecEnv([make(i) for i in range(cfg.n_envs)])

@@ -101,6 +101,9 @@ def encode_state(encoder: cdr.OdometryEncoder, stamp_ns: int, state: QuadState) 
 def decode_state(data) -> tuple[int, tuple, tuple]:
     """(stamp ns, pose (x, y, z, qx, qy, qz, qw), twist (vx, vy, vz, wx, wy, wz)) of odom
     bytes; a one-line ValueError for a buffer that is not an Odometry."""
+    hit = _ODOM.match(data)
+    if hit is not None:
+        return hit
     stamp, _, _, pose, twist = cdr.decode_odometry(data)
     return stamp, pose, twist
 
@@ -150,6 +153,9 @@ def decode_rotor_command(data) -> tuple[int, tuple]:
     """(stamp ns, rotor speeds rad/s) of rotor_cmd bytes, or a one-line ValueError if it is
     not a JointState or its names are not rotor_0..3 (empty names are accepted: the order is
     then the contract)."""
+    hit = _ROTORS.match(data)
+    if hit is not None:
+        return hit
     stamp, _, names, _, velocity, _ = cdr.decode_joint_state(data, 'rotor_cmd')
     if names and names != ROTOR_NAMES:
         raise ValueError(f'rotor_cmd names {names} are invalid: expected {ROTOR_NAMES}')
@@ -174,8 +180,15 @@ def reward_record(out: RewardOutput) -> list[float]:
 
 def decode_reward(data) -> tuple[int, dict[str, float]]:
     """(stamp ns, named values) of reward bytes, or a one-line ValueError."""
+    hit = _REWARDS.match(data)
+    if hit is not None:
+        return hit[0], dict(zip(REWARD_NAMES, hit[1]))
     stamp, _, names, position, _, _ = cdr.decode_joint_state(data, 'reward')
     return stamp, _reward_dict(names, position)
+
+
+# The layouts this project writes, for the decoders' fast path.
+_ODOM, _ROTORS, _REWARDS = cdr.OdometryEncoder(), rotor_encoder(), reward_encoder()
 
 
 def _reward_dict(names, values) -> dict[str, float]:
