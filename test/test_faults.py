@@ -164,6 +164,32 @@ def test_on_node_loss_restart_restarts_the_process_the_env_started(ros_env, ros_
 
 
 @pytest.mark.slow
+def test_one_of_two_simulators_stepped_together_is_named_within_2s(ros_env, ros_namespace,
+                                                                   tmp_path):
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv, LockstepVecEnv
+    vec = LockstepVecEnv([lambda i=i: LockstepHoverEnv(
+        TASK, mode='processes', namespace=f'{ros_namespace}/quad_{i}',
+        log_dir=tmp_path / f'logs_{i}') for i in range(2)])
+    actions = small_actions(3)
+    try:
+        vec.seed(4)
+        vec.reset()
+        for _ in range(5):
+            vec.step(np.stack([next(actions), next(actions)]))
+        os.kill(vec.envs[1].peer_processes['simulator'].pid, signal.SIGKILL)
+        killed = time.monotonic()
+        with pytest.raises(NodeLost) as err:
+            for _ in range(30):
+                vec.step(np.stack([next(actions), next(actions)]))
+        detected_s = time.monotonic() - killed
+    finally:
+        vec.close()
+    print(f'\nsimulator 2 of 2 (stop): killed -> named in {detected_s:.3f} s')
+    assert err.value.nodes == [f'{ros_namespace}/quad_1/simulator']
+    assert detected_s < 2.0
+
+
+@pytest.mark.slow
 def test_a_node_the_env_did_not_start_is_found_quiet_by_its_probe(ros_env, ros_namespace,
                                                                   tmp_path):
     # Graph 'external': no process to poll, so only the parameter-service probe can tell.
@@ -198,14 +224,15 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
     config = tmp_path / 'train.yaml'
     config.write_text('algo: ppo\nnormalize: false\ntask: {action_scale: 0.005}\n'
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
+    # Two envs stepped together (LockstepVecEnv): the second one's simulator is killed.
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
-           'processes', '--n-envs', '1', '--steps', '100000', '--out', str(tmp_path)]
+           'processes', '--n-envs', '2', '--steps', '100000', '--out', str(tmp_path)]
     proc = start_training(cmd, ros_env, tmp_path, settle_s=1.0)
     try:
         children = descendants(proc.pid)
         sims = [pid for pid in children if '/lib/quad_rl/simulator\0' in cmdline(pid)]
-        assert len(sims) == 1, [cmdline(p) for p in children]
-        os.kill(sims[0], signal.SIGKILL)
+        assert len(sims) == 2, [cmdline(p) for p in children]
+        os.kill(next(p for p in sims if '__ns:=/quad_1\0' in cmdline(p)), signal.SIGKILL)
         killed = time.monotonic()
         _, err = proc.communicate(timeout=60)
         exit_s = time.monotonic() - killed
@@ -216,17 +243,17 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
     print(f'\nquad-rl train: simulator killed -> exit {proc.returncode} in {exit_s:.1f} s: '
           f'{errors}')
     assert proc.returncode == 3, err
-    assert len(errors) == 1 and '/quad_0/simulator went quiet' in errors[0], err
+    assert len(errors) == 1 and '/quad_1/simulator went quiet' in errors[0], err
     assert len(quiet_lines(err)) == 2  # the env's log line and the error line
     checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
     assert not [pid for pid in children if alive(pid)]
     with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
-        last = bag.episodes()[-1]
+        last = [e for e in bag.episodes() if e['namespace'] == '/quad_1'][-1]
     if 'reset' in errors[0]:  # killed between episodes: the last one had ended
         assert last['outcome'] == 'ended'
     else:
-        assert last['outcome'] == 'cut short' and '/quad_0/simulator' in last['reason']
+        assert last['outcome'] == 'cut short' and '/quad_1/simulator' in last['reason']
 
 
 @pytest.mark.slow
@@ -236,25 +263,29 @@ def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path)
                       'task: {action_scale: 0.005, episode_s: 2.0}\neval_seeds: [10000]\n'
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
-           'processes', '--n-envs', '1', '--steps', '1024', '--out', str(tmp_path)]
+           'processes', '--n-envs', '2', '--steps', '1024', '--out', str(tmp_path)]
     proc = start_training(cmd, ros_env, tmp_path, settle_s=0.5)
     try:
         sims = [pid for pid in descendants(proc.pid)
                 if '/lib/quad_rl/simulator\0' in cmdline(pid)]
-        assert len(sims) == 1 and proc.poll() is None
-        os.kill(sims[0], signal.SIGKILL)
+        assert len(sims) == 2 and proc.poll() is None
+        os.kill(next(p for p in sims if '__ns:=/quad_1\0' in cmdline(p)), signal.SIGKILL)
         out, err = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 0, err
-    assert len(quiet_lines(err)) == 1 and 'restarted /quad_0/simulator' in err
+    assert len(quiet_lines(err)) == 1 and 'restarted /quad_1/simulator' in err
     run = next(tmp_path.glob('hover__*'))
     assert json.loads((run / 'eval.json').read_text())['train_steps'] == 1024
     with Bag(next(run.glob('bags/*'))) as bag:
-        episodes = bag.episodes()
+        everything = bag.episodes()
+    episodes = [e for e in everything if e['namespace'] == '/quad_1']
+    # The other env never lost a node: all its episodes ended but the one the run stopped in.
+    assert all(e['outcome'] == 'ended'
+               for e in [e for e in everything if e['namespace'] == '/quad_0'][:-1])
     cut = [e for e in episodes if e['outcome'] == 'cut short']
-    assert len(cut) == 1 and '/quad_0/simulator' in cut[0]['reason']
+    assert len(cut) == 1 and '/quad_1/simulator' in cut[0]['reason']
     assert cut[0] is not episodes[-1]  # fresh episodes followed, on sim time that runs on
     starts = [e['start_ns'] for e in episodes]
     assert starts == sorted(starts) and len({e['episode'] for e in episodes}) == len(episodes)
