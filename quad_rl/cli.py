@@ -17,11 +17,14 @@ import numpy as np
 from quad_rl.config import ConfigError, load_ros_yaml, split_params
 
 
-def graph_vec_env(cfg, log_dir: Path):
-    """The training envs over the ROS graph (see quad_rl.training.VecEnvFactory), imported
-    only when a graph run asks for them."""
-    from quad_rl.ros.lockstep_env import graph_vec_env as ros_vec_env
-    return ros_vec_env(cfg, log_dir)
+def make_vec_env(cfg, log_dir: Path):
+    """A run's envs (see quad_rl.training.VecEnvFactory): in process, or over the ROS graph,
+    whose side is imported only when a graph run asks for it."""
+    if cfg.graph == 'in-process':
+        from quad_rl.training import in_process_vec_env
+        return in_process_vec_env(cfg, log_dir)
+    from quad_rl.ros.lockstep_env import graph_vec_env
+    return graph_vec_env(cfg, log_dir)
 
 
 def _fly(args) -> int:
@@ -86,7 +89,7 @@ def _train(args) -> int:
     try:
         # Every loop topic of every env into one bag, started before the graph.
         with recorder:
-            train(cfg, Path(args.out), run_dir=run_dir, graph_vec_env=graph_vec_env)
+            train(cfg, Path(args.out), run_dir=run_dir, vec_env_factory=make_vec_env)
     except KeyboardInterrupt:
         print('interrupted: the latest checkpoint is in the run folder (--resume it)',
               file=sys.stderr)
@@ -193,7 +196,7 @@ def main(argv=None) -> int:
         return disturbances_main(argv[1:])
     if argv[:1] == ['experiment']:
         from quad_rl.experiments.cli import main as experiment_main
-        return experiment_main(argv[1:], graph_vec_env=graph_vec_env)
+        return experiment_main(argv[1:], vec_env_factory=make_vec_env)
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:])

@@ -27,7 +27,7 @@ STOP = threading.Event()
 # One row per finished training episode (episodes.csv): the env metric beside the own reward.
 EPISODE_COLUMNS = ('timesteps', 'env', 'length', 'reward_return', 'env_return',
                    'mean_distance_m', 'final_distance_m')
-# (cfg, log folder) -> the run's cfg.n_envs envs as one SB3 VecEnv: how train() gets a graph's.
+# (cfg, log folder) -> the run's cfg.n_envs envs as one SB3 VecEnv: how train() gets its envs.
 VecEnvFactory = Callable[[TrainConfig, Path], Any]
 
 
@@ -97,28 +97,29 @@ def read_episode_log(path: Path) -> np.ndarray:
 
 
 def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
-          progress: bool = True, graph_vec_env: VecEnvFactory | None = None) -> Path:
+          progress: bool = True, vec_env_factory: VecEnvFactory | None = None) -> Path:
     """Train in ``run_dir`` (default: a new folder under ``out_root``), continuing from its
     latest checkpoint if it has one; checkpoints every ``checkpoint_every_steps`` and on
-    Ctrl-C; returns the run folder holding final.zip, eval.json and eval.png. The envs are
-    in process for graph in-process; a graph run makes them with ``graph_vec_env``, the ROS
-    side's (``quad_rl.ros.lockstep_env.graph_vec_env``, which quad-rl passes)."""
+    Ctrl-C; returns the run folder holding final.zip, eval.json and eval.png. The envs come
+    from ``vec_env_factory``, by default in process; a graph run needs the ROS side's
+    (``quad_rl.ros.lockstep_env.graph_vec_env``, which quad-rl passes)."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    make_vec_env = in_process_vec_env if cfg.graph == 'in-process' else graph_vec_env
-    if make_vec_env is None:
-        raise ConfigError(f'graph={cfg.graph!r} needs the envs of the ROS side '
-                          '(quad_rl.ros.lockstep_env.graph_vec_env): expected '
-                          'graph=in-process or a graph_vec_env')
+    if vec_env_factory is None:
+        if cfg.graph != 'in-process':
+            raise ConfigError(f'graph={cfg.graph!r} needs the envs of the ROS side '
+                              '(quad_rl.ros.lockstep_env.graph_vec_env): expected '
+                              'graph=in-process or a vec_env_factory')
+        vec_env_factory = in_process_vec_env
     torch.set_num_threads(cfg.torch_threads)
     set_random_seed(cfg.seed)
     run_dir = run_dir or run_dir_for(cfg, out_root)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(yaml.safe_dump(dataclasses.asdict(cfg)))
-    venv = VecMonitor(make_vec_env(cfg, run_dir / 'logs'))
+    venv = VecMonitor(vec_env_factory(cfg, run_dir / 'logs'))
     venv.seed(cfg.seed)
     vecnorm = None
     algo = algorithm_class(cfg.algo)

@@ -40,13 +40,13 @@ def test_each_algorithm_trains_over_the_graph_checkpoints_and_resumes(
         ros_env, tmp_path, algo, hyper):
     cfg = config(algo=algo, graph='composed', total_timesteps=2048 if algo != 'sac' else 1024,
                  hyperparameters=hyper)
-    run = train(cfg, tmp_path, progress=False, graph_vec_env=graph_vec_env)
+    run = train(cfg, tmp_path, progress=False, vec_env_factory=graph_vec_env)
     assert (run / 'checkpoints' / 'latest.zip').exists() and (run / 'final.zip').exists()
     first = json.loads((run / 'eval.json').read_text())
     assert first['train_steps'] == cfg.total_timesteps
     more = config(algo=algo, graph='composed', total_timesteps=2 * cfg.total_timesteps,
                   hyperparameters=hyper)
-    train(more, tmp_path, run_dir=run, progress=False, graph_vec_env=graph_vec_env)
+    train(more, tmp_path, run_dir=run, progress=False, vec_env_factory=graph_vec_env)
     second = json.loads((run / 'eval.json').read_text())
     assert second['train_steps'] == 2 * cfg.total_timesteps
     assert len(second['episodes']) == 2 and (run / 'eval.png').stat().st_size > 0
@@ -61,7 +61,8 @@ def test_training_in_process_and_over_the_graph_learn_the_same_policy(ros_env, t
     for graph in ('in-process', 'composed'):
         cfg = config(graph=graph, total_timesteps=512, n_envs=2,
                      hyperparameters={'n_steps': 128, 'batch_size': 64})
-        run = train(cfg, tmp_path / graph, progress=False, graph_vec_env=graph_vec_env)
+        run = train(cfg, tmp_path / graph, progress=False,
+                    vec_env_factory=None if graph == 'in-process' else graph_vec_env)
         results.append(json.loads((run / 'eval.json').read_text()))
     assert [e['distance_last_5s_m'] for e in results[0]['episodes']] == [
         e['distance_last_5s_m'] for e in results[1]['episodes']]

@@ -13,9 +13,9 @@ from quad_rl.experiments.plan import load_experiment, plan, shipped_names
 from quad_rl.experiments.runner import run_experiment, run_job
 
 
-def main(argv=None, graph_vec_env=None) -> int:
-    """``quad-rl experiment``; ``graph_vec_env`` makes a graph run's envs (the command
-    line passes the ROS side's)."""
+def main(argv=None, vec_env_factory=None) -> int:
+    """``quad-rl experiment``; ``vec_env_factory`` makes a run's envs (the command line
+    passes one that builds the ROS side's for a graph run)."""
     parser = argparse.ArgumentParser(
         prog='quad-rl experiment', description='Run one of the paper\'s studies: every run of '
         'its grid (resumable), then results.md/csv and the figures.')
@@ -32,7 +32,7 @@ def main(argv=None, graph_vec_env=None) -> int:
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
     if args.job:
-        return run_job(Path(args.job), graph_vec_env)
+        return run_job(Path(args.job), vec_env_factory)
     try:
         if not args.config:
             raise ConfigError('config is missing: expected an experiment YAML or one of '

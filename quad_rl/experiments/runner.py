@@ -28,9 +28,9 @@ from quad_rl.train_config import TrainConfig
 
 # --- one run (a child process) -------------------------------------------------------------
 
-def run_job(run_dir: Path, graph_vec_env=None) -> int:
+def run_job(run_dir: Path, vec_env_factory=None) -> int:
     """Train (or resume) one run, then evaluate it under each condition not yet evaluated;
-    ``graph_vec_env`` makes the training envs (see :func:`quad_rl.training.train`)."""
+    ``vec_env_factory`` makes the training envs (see :func:`quad_rl.training.train`)."""
     from quad_rl.processes import apply_ros_environment
     from quad_rl.evaluation import evaluate
     from quad_rl.training import request_stop, train
@@ -44,7 +44,7 @@ def run_job(run_dir: Path, graph_vec_env=None) -> int:
     try:
         if not (run_dir / 'final.zip').exists():
             train(cfg, run_dir.parent, run_dir=run_dir, progress=False,
-                  graph_vec_env=graph_vec_env)
+                  vec_env_factory=vec_env_factory)
         summaries = {}
         for condition, disturbance in spec['evaluations'].items():
             summary_path = run_dir / f'eval_{condition}.json'

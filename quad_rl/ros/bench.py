@@ -119,7 +119,7 @@ def bench_ppo(steps: int, graph: str) -> float:
     cfg = TrainConfig(graph=graph, total_timesteps=steps, eval_seeds=[10000],
                       checkpoint_every_steps=steps)
     with tempfile.TemporaryDirectory() as tmp:
-        run = train(cfg, Path(tmp), progress=False, graph_vec_env=graph_vec_env)
+        run = train(cfg, Path(tmp), progress=False, vec_env_factory=graph_vec_env)
         import json
         return json.loads((run / 'eval.json').read_text())['train_steps_per_s']
 
