@@ -1,10 +1,20 @@
-"""Benchmark: env steps/s and PPO training steps/s, in process, composed and multi-process,
-as ratios to in-process (one run). ``python bench/bench_training.py [steps]`` after
-``source tools/setup.sh``."""
+"""Benchmark: training throughput per way of running the envs, as ratios to one in-process env
+measured in the same run (interleaved rounds, medians), with the load average.
 
-import sys
+    python bench/bench_training.py [--env-steps 3000] [--ppo-steps 8192] [--rounds 3]
+                                   [--recipes env 'ppo defaults' 'ppo shipped']
 
-from quad_rl.ros.bench import run_training_benchmarks
+after ``source tools/setup.sh``."""
+
+import argparse
+
+from quad_rl.ros.training_bench import RECIPES, run_training_benchmarks
 
 if __name__ == '__main__':
-    run_training_benchmarks(int(sys.argv[1]) if len(sys.argv) > 1 else 4096)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--env-steps', type=int, default=3000, help='env steps per case')
+    parser.add_argument('--ppo-steps', type=int, default=8192, help='PPO steps per case')
+    parser.add_argument('--rounds', type=int, default=3, help='interleaved rounds')
+    parser.add_argument('--recipes', nargs='+', default=list(RECIPES), choices=RECIPES)
+    args = parser.parse_args()
+    run_training_benchmarks(args.env_steps, args.ppo_steps, args.rounds, args.recipes)

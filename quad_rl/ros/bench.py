@@ -96,46 +96,10 @@ def run_benchmarks(steps: int = 3000) -> dict[str, float]:
 def bench_lockstep_env(steps: int, mode: str, peer_timeout_s: float = 10.0) -> float:
     """Env steps/s of the hover env over the graph (hover action, no resets); peer_timeout_s
     bounds the (untimed) wait for the graph's nodes to come up."""
-    from quad_rl.processes import apply_ros_environment
     from quad_rl.hover_env import HoverTaskConfig
+    from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.lockstep_env import LockstepHoverEnv
     apply_ros_environment()
     return _hover_steps_rate(LockstepHoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0),
                                               mode=mode, namespace='/bench',
                                               peer_timeout_s=peer_timeout_s), steps)
-
-
-def bench_ppo(steps: int, graph: str) -> float:
-    """PPO training steps/s (rollouts and updates) on the hover env."""
-    import tempfile
-    from pathlib import Path
-
-    from quad_rl.processes import apply_ros_environment
-    from quad_rl.ros.lockstep_env import graph_vec_env
-    from quad_rl.train_config import TrainConfig
-    from quad_rl.training import train
-    if graph != 'in-process':
-        apply_ros_environment()
-    cfg = TrainConfig(graph=graph, total_timesteps=steps, eval_seeds=[10000],
-                      checkpoint_every_steps=steps)
-    with tempfile.TemporaryDirectory() as tmp:
-        run = train(cfg, Path(tmp), progress=False, vec_env_factory=graph_vec_env)
-        import json
-        return json.loads((run / 'eval.json').read_text())['train_steps_per_s']
-
-
-def run_training_benchmarks(steps: int = 4096) -> dict[str, float]:
-    """Env steps/s and PPO training steps/s per way of running the graph, one run, with the
-    ratios to in-process."""
-    rows = {}
-    for graph in ('in-process', 'composed', 'processes'):
-        env_rate = bench_env(steps) if graph == 'in-process' else bench_lockstep_env(steps,
-                                                                                     graph)
-        rows[graph] = (env_rate, bench_ppo(steps, graph))
-    ref_env, ref_ppo = rows['in-process']
-    print(f'{"graph":12s} {"env steps/s":>12s} {"ratio":>6s} {"PPO steps/s":>12s} '
-          f'{"ratio":>6s}')
-    for graph, (env_rate, ppo_rate) in rows.items():
-        print(f'{graph:12s} {env_rate:12.0f} {env_rate / ref_env:6.2f} {ppo_rate:12.0f} '
-              f'{ppo_rate / ref_ppo:6.2f}')
-    return rows
