@@ -232,6 +232,94 @@ def test_attention_reward_is_affine_given_weights_without_consensus_init():
             assert float(consensus(agree)[0]) == pytest.approx(-3.25, abs=1e-9)
 
 
+def attention_reference(module: AttentionReward, q: np.ndarray):
+    """(reward, token weights w_j, per-head attention (heads, n, n)) of ``module`` for one
+    step's Q values, restated in numpy from its parameter tensors: tokens Linear(1, d)(Q_i),
+    softmax(Q K^T / sqrt(d_head)) V per head, out_proj, mean over tokens, Linear(d, 1)."""
+    p = {k: v.detach().numpy() for k, v in module.state_dict().items()}
+    d, heads = p['embed.weight'].shape[0], module.heads
+    hd = d // heads
+    x = np.outer(q, p['embed.weight'][:, 0]) + p['embed.bias']
+    w_in, b_in = p['attention.in_proj_weight'], p['attention.in_proj_bias']
+    queries, keys, values = (x @ w_in[i * d:(i + 1) * d].T + b_in[i * d:(i + 1) * d]
+                             for i in range(3))
+    w_out, w_project = p['attention.out_proj.weight'], p['project.weight'][0]
+    attention, outputs, weights = [], [], np.zeros(len(q))
+    for h in range(heads):
+        s = slice(h * hd, (h + 1) * hd)
+        logits = queries[:, s] @ keys[:, s].T / math.sqrt(hd)
+        a = np.exp(logits - logits.max(axis=1, keepdims=True))
+        a /= a.sum(axis=1, keepdims=True)
+        attention.append(a)
+        outputs.append(a @ values[:, s])
+        # Q_j enters head h only through its value row, with slope project . W_o W_v w_embed.
+        slope = w_project @ w_out[:, s] @ w_in[2 * d:][s] @ p['embed.weight'][:, 0]
+        weights += slope * a.mean(axis=0)
+    out = np.concatenate(outputs, axis=1) @ w_out.T + p['attention.out_proj.bias']
+    return out.mean(axis=0) @ w_project + p['project.bias'][0], weights, np.stack(attention)
+
+
+def q_samples(seed: int, count: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-10.0, 2.0, (count, NUM_EVALUATORS))
+
+
+@pytest.mark.parametrize('consensus_init', [True, False])
+def test_attention_is_softmax_qk_v_per_head_as_restated_in_numpy(consensus_init):
+    module = AttentionReward(NUM_EVALUATORS, embed_dim=8, heads=2, seed=3,
+                             consensus_init=consensus_init)
+    batch = q_samples(0, 8)
+    with torch.no_grad():
+        raw, per_head = module(torch.tensor(batch))
+    for q, raw_b, per_head_b in zip(batch, raw.numpy(), per_head.numpy()):
+        reward_ref, weights_ref, attention_ref = attention_reference(module, q)
+        reward_b, weights_b, mean_attention_b = module.combine(q)
+        assert abs(raw_b - reward_ref) < 1e-12 and abs(reward_b - reward_ref) < 1e-12
+        np.testing.assert_allclose(per_head_b, attention_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(mean_attention_b, attention_ref.mean(axis=0), rtol=0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(weights_b, weights_ref, rtol=0, atol=1e-12)
+    # The reward's frozen mode is this module, clipped to the bounds.
+    r = reward('frozen', embed_dim=8, heads=2, seed=3, consensus_init=consensus_init)
+    for position in adversarial_positions(1):
+        out = r.step(position)
+        reward_ref, weights_ref, attention_ref = attention_reference(r.attention, out.q_values)
+        assert abs(out.reward - min(max(reward_ref, r.cfg.q_min), Q_MAX)) < 1e-12
+        np.testing.assert_allclose(out.weights, weights_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out.attention_weights, attention_ref.mean(axis=0), rtol=0,
+                                   atol=1e-12)
+
+
+def test_permuting_the_q_tokens_permutes_the_attention_and_keeps_the_reward():
+    # No positional encoding, so self-attention is permutation equivariant: tokens permuted by
+    # P give P A P^T and P O; the mean over tokens, hence the reward, is invariant, and each
+    # evaluator keeps its weight w_j.
+    module = AttentionReward(NUM_EVALUATORS, embed_dim=8, heads=2, seed=3,
+                             consensus_init=False)
+    rng = np.random.default_rng(1)
+    for q in q_samples(2, 4):
+        perm = rng.permutation(NUM_EVALUATORS)
+        while np.array_equal(perm, np.arange(NUM_EVALUATORS)):
+            perm = rng.permutation(NUM_EVALUATORS)
+        reward_q, weights_q, attention_q = module.combine(q)
+        reward_p, weights_p, attention_p = module.combine(q[perm])
+        assert abs(reward_p - reward_q) < 1e-12
+        np.testing.assert_allclose(weights_p, weights_q[perm], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(attention_p, attention_q[perm][:, perm], rtol=0, atol=1e-12)
+        assert np.abs(attention_p - attention_q).max() > 1e-3  # the permutation was visible
+
+
+def test_changing_one_q_changes_the_attention_of_every_token():
+    module = AttentionReward(NUM_EVALUATORS, embed_dim=8, heads=2, seed=3)
+    q = np.array([1.5, 0.5, -1.0, -4.0, 1.8])
+    _, weights, attention = module.combine(q)
+    changed = q.copy()
+    changed[2] = -6.0
+    _, weights_changed, attention_changed = module.combine(changed)
+    # Token 2's key moves every row's softmax; its query moves its own row.
+    assert np.all(np.abs(attention_changed - attention).max(axis=1) > 1e-3)
+    assert np.abs(weights_changed - weights).max() > 1e-3
+
+
 def test_learned_objective_decreases_and_weights_change():
     cfg = dict(learning_rate=0.01, learned_update_every=4, learned_buffer_size=4096, seed=0)
     r = reward('learned', **cfg)
