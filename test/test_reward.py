@@ -379,30 +379,44 @@ def adversarial_positions(seed: int):
     yield from TARGET + np.cumsum(rng.normal(0, 1e-4, (30, 3)), axis=0)
 
 
-@pytest.mark.parametrize('mode', MODES)
-@pytest.mark.parametrize('extra', [{}, {'k_exponent': 4.0, 'q_min': -3.0},
-                                   {'consensus_init': False, 'heads': 1, 'embed_dim': 4}])
+# Every mode at the defaults; the evaluator's clips (shared by all modes) at other bounds once,
+# in a mode that weighs the Q values; and the attention without consensus init, whose output
+# is not a convex combination of the Q values (seed 2 reaches 2.1 when every Q is at q_min).
+@pytest.mark.parametrize('mode, extra', [(mode, {}) for mode in MODES] + [
+    ('softmin', {'k_exponent': 4.0, 'q_min': -3.0}),
+    ('frozen', {'consensus_init': False, 'seed': 2}),
+    ('learned', {'consensus_init': False, 'seed': 2})])
 def test_reward_stays_within_bounds(mode, extra):
     r = reward(mode, **extra)
     low, high = r.bounds
     assert r.describe()['reward_bounds'] == [low, high] and high == Q_MAX
+    unclipped = []
     for position in adversarial_positions(0):
         out = r.step(position)
         for value in (out.reward, out.env_reward, *out.q_values):
             assert math.isfinite(value) and low <= value <= high
         assert np.all(np.isfinite(out.weights))
+        if r.attention is not None:
+            unclipped.append(r.attention.combine(out.q_values)[0])
+    if extra.get('consensus_init') is False:
+        assert max(unclipped) > high + 0.05  # only the final clip keeps this reward in bounds
 
 
 @pytest.mark.parametrize('mode', MODES)
-@pytest.mark.parametrize('bad', [[np.nan, 0, 1], [0, np.inf, 1], [0, 0, -np.inf], [0, 1],
-                                 'abc', [[0, 0, 1]]])
-def test_non_finite_or_malformed_position_is_a_clear_error(mode, bad):
-    r = reward(mode)
-    first = r.step(TARGET + [0.1, 0, 0])
-    with pytest.raises(ValueError, match=r'^position_m=.* is invalid: expected 3 finite'):
-        r.step(bad)
-    second = r.step(TARGET + [0.1, 0, 0])
-    assert math.isfinite(second.reward) and second.env_reward == first.env_reward
+def test_non_finite_or_malformed_position_is_a_clear_error_and_changes_nothing(mode):
+    r, twin = reward(mode), reward(mode)
+    r.step(TARGET + [0.1, 0, 0])
+    twin.step(TARGET + [0.1, 0, 0])
+    for bad in ([np.nan, 0, 1], [0, np.inf, 1], [0, 0, -np.inf], [0, 1], 'abc', [[0, 0, 1]]):
+        with pytest.raises(ValueError, match=r'^position_m=.* is invalid: expected 3 finite'):
+            r.step(bad)
+    for position in (TARGET + [0.3, -0.1, 0], TARGET + [0.2, 0, 0.1]):
+        out, expected = r.step(position), twin.step(position)
+        assert out.reward == expected.reward
+        np.testing.assert_array_equal(out.q_values, expected.q_values)
+        np.testing.assert_array_equal(out.weights, expected.weights)
+    if mode == 'learned':
+        assert r.learner.samples == twin.learner.samples
 
 
 # Configuration -------------------------------------------------------------------------------
