@@ -79,13 +79,17 @@ def test_yaw_torque_imbalance_spins_the_right_way():
     assert state.angular_velocity_rad_s[2] == pytest.approx(expected_rate, rel=1e-3)
 
 
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
 def test_drag_opposes_airspeed_and_vanishes_without_it():
     cfg = SimConfig()
     rpm = np.full(4, cfg.hover_rpm)
     rng = np.random.default_rng(0)
     for _ in range(20):
-        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-        rotation = q * np.sign(np.linalg.det(q))
+        rotation = random_rotation(rng)
         airspeed = rng.normal(size=3)
         force = drag_force_n(rotation, rpm, airspeed, cfg.kd_xy, cfg.kd_z)
         assert force @ airspeed < 0
@@ -93,6 +97,41 @@ def test_drag_opposes_airspeed_and_vanishes_without_it():
     # Level flight along body x: kD_xy times the summed rotor speed in rad/s.
     force = drag_force_n(np.eye(3), rpm, np.array([1.0, 0, 0]), cfg.kd_xy, cfg.kd_z)
     assert force[0] == pytest.approx(-cfg.kd_xy * 4 * cfg.hover_rpm * 2 * math.pi / 60)
+
+
+def test_drag_uses_kd_z_along_body_z_and_kd_xy_across_it():
+    kd_xy, kd_z = 2e-7, 7e-7
+    rpm = np.array([14000.0, 15000.0, 13000.0, 14500.0])
+    omega_sum = rpm.sum() * 2 * math.pi / 60
+    rng = np.random.default_rng(1)
+    for rotation in [np.eye(3)] + [random_rotation(rng) for _ in range(5)]:
+        # Airspeed along one body axis: drag along that axis with that axis' coefficient.
+        for axis, kd in zip(range(3), (kd_xy, kd_xy, kd_z)):
+            airspeed = 1.7 * rotation[:, axis]
+            np.testing.assert_allclose(drag_force_n(rotation, rpm, airspeed, kd_xy, kd_z),
+                                       -kd * omega_sum * airspeed, rtol=1e-12, atol=1e-18)
+        airspeed = rotation @ [0.6, -0.9, 1.3]  # along every body axis at once
+        expected = -rotation @ np.diag([kd_xy, kd_xy, kd_z]) @ rotation.T @ airspeed * omega_sum
+        np.testing.assert_allclose(drag_force_n(rotation, rpm, airspeed, kd_xy, kd_z), expected,
+                                   rtol=1e-12, atol=1e-18)
+
+
+@pytest.mark.parametrize('wind', [[0.8, 0.0, 0.0], [0.0, -0.8, 0.0], [0.0, 0.0, 0.8]])
+def test_wind_along_each_axis_accelerates_a_level_body_with_that_axis_drag(wind):
+    # Level, without ground effect, at hover rpm: thrust cancels gravity exactly and drag is
+    # the only force, kd * sum(omega) * (wind - v); PyBullet updates v by F/m dt per substep.
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0], ground_effect=False,
+                    kd_xy=2e-7, kd_z=7e-7)
+    sim = QuadrotorSim(cfg)
+    sim.set_disturbance(wind_mps=wind)
+    state = step_rpm(sim, [cfg.hover_rpm] * 4)
+    wind = np.array(wind)
+    kd = cfg.kd_z if wind[2] else cfg.kd_xy
+    rate = kd * 4 * cfg.hover_rpm * RPM_TO_RAD_S / cfg.mass_kg / cfg.pyb_freq_hz
+    v = np.zeros(3)
+    for _ in range(cfg.substeps):
+        v = v + rate * (wind - v)
+    np.testing.assert_allclose(state.velocity_mps, v, rtol=1e-9, atol=1e-12)
 
 
 def test_drag_in_the_simulator_uses_airspeed_so_wind_pushes_a_body_at_rest():
