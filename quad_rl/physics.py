@@ -163,6 +163,18 @@ def ground_effect_gain(rotor_height_m: np.ndarray, cfg: SimConfig) -> np.ndarray
     return cfg.ground_effect_coeff * (cfg.prop_radius_m / (4.0 * h)) ** 2
 
 
+def rotor_thrust_n(rotor_rpm: np.ndarray, rotor_height_m: np.ndarray,
+                   quaternion_xyzw, cfg: SimConfig) -> np.ndarray:
+    """Each rotor's thrust, N: kF rpm^2, raised by the ground effect near the floor unless the
+    vehicle is inverted (|roll| or |pitch| > pi/2), when its rotors blow away from it."""
+    thrust = cfg.kf * rotor_rpm ** 2
+    if cfg.ground_effect:
+        roll, pitch, _ = p.getEulerFromQuaternion(quaternion_xyzw)
+        if abs(roll) < math.pi / 2 and abs(pitch) < math.pi / 2:
+            thrust = thrust * (1.0 + ground_effect_gain(rotor_height_m, cfg))
+    return thrust
+
+
 def hover_rpm_at(height_m: float, cfg: SimConfig) -> float:
     """Rotor speed whose thrust, ground effect included, balances the weight at a height."""
     gain = float(ground_effect_gain(np.array([height_m]), cfg)[0]) if cfg.ground_effect else 0.0
@@ -310,18 +322,13 @@ class QuadrotorSim:
         c, cid, body = self.cfg, self._client, self._body
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
         rot = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
-        rpm2 = self.rotor_rpm ** 2
-        thrust = c.kf * rpm2
         rotors_world = np.asarray(pos) + self._rotors_body @ rot.T
-        if c.ground_effect:
-            roll, pitch, _ = p.getEulerFromQuaternion(quat)
-            if abs(roll) < math.pi / 2 and abs(pitch) < math.pi / 2:
-                thrust = thrust * (1.0 + ground_effect_gain(rotors_world[:, 2], c))
+        thrust = rotor_thrust_n(self.rotor_rpm, rotors_world[:, 2], quat, c)
         body_z = rot[:, 2]
         for i in range(4):
             p.applyExternalForce(body, -1, (thrust[i] * body_z).tolist(),
                                  rotors_world[i].tolist(), p.WORLD_FRAME, physicsClientId=cid)
-        yaw_torque = float(np.dot(YAW_SIGNS, c.km * rpm2))
+        yaw_torque = float(np.dot(YAW_SIGNS, c.km * self.rotor_rpm ** 2))
         force = self.force_n.copy()
         if c.drag:
             vel, _ = p.getBaseVelocity(body, physicsClientId=cid)

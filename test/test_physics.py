@@ -9,7 +9,7 @@ import pytest
 
 from quad_rl.config import ConfigError
 from quad_rl.physics import (RPM_TO_RAD_S, QuadrotorSim, SimConfig, drag_force_n,
-                             ground_effect_gain, hover_rpm_at)
+                             ground_effect_gain, hover_rpm_at, p, rotor_thrust_n)
 
 
 def make_sim(**overrides) -> QuadrotorSim:
@@ -161,6 +161,38 @@ def test_ground_effect_raises_thrust_near_the_ground_and_not_at_one_metre():
     expected = ground_effect_gain(np.array([0.05]), cfg)[0] * cfg.gravity_mps2 * cfg.ctrl_dt_s
     assert low_off.velocity_mps[2] == pytest.approx(0.0, abs=1e-12)
     assert low.velocity_mps[2] == pytest.approx(expected, rel=0.02)
+
+
+def test_ground_effect_lifts_only_while_the_rotors_face_the_floor():
+    cfg = SimConfig()
+    rpm, height = np.full(4, cfg.hover_rpm), np.full(4, 0.05)
+    plain = cfg.kf * rpm ** 2
+    lifted = plain * (1.0 + ground_effect_gain(height, cfg))
+    for axis in range(2):
+        for tilt_deg in (0, 30, 80, 100, 150, 180):
+            rpy = np.zeros(3)
+            rpy[axis] = math.radians(tilt_deg)
+            quaternion = p.getQuaternionFromEuler(rpy.tolist())
+            expected = lifted if tilt_deg < 90 else plain
+            np.testing.assert_array_equal(rotor_thrust_n(rpm, height, quaternion, cfg), expected)
+            assert np.array_equal(
+                rotor_thrust_n(rpm, height, quaternion, SimConfig(ground_effect=False)), plain)
+
+
+def test_an_inverted_vehicle_near_the_floor_gets_no_ground_effect():
+    # Upside down 8 cm up at hover rpm, without drag, thrust pushes down: it falls at 2 g,
+    # with or without the ground effect; upright at that height the ground effect lifts it.
+    falls = []
+    for ground_effect in (True, False):
+        sim = make_sim(initial_position_m=[0.0, 0.0, 0.08], ground_effect=ground_effect,
+                       drag=False)
+        sim.reset(position_m=[0.0, 0.0, 0.08], rpy_rad=[math.pi, 0.0, 0.0])
+        falls.append(step_rpm(sim, [sim.cfg.hover_rpm] * 4).velocity_mps)
+    cfg = SimConfig()
+    assert np.array_equal(falls[0], falls[1])
+    assert falls[0][2] == pytest.approx(-2 * cfg.gravity_mps2 * cfg.ctrl_dt_s, rel=1e-9)
+    upright = step_rpm(make_sim(initial_position_m=[0.0, 0.0, 0.08]), [cfg.hover_rpm] * 4)
+    assert upright.velocity_mps[2] > 1e-3
 
 
 def test_constant_world_force_accelerates_the_body_at_f_over_m():
