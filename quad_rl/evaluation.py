@@ -5,7 +5,7 @@ figure of distance against time for each start."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -37,29 +37,39 @@ def evaluate(policy_path: Path, cfg: TrainConfig, seeds,
     if vecnorm_path is not None and vecnorm_path.exists():
         norm = VecNormalize.load(str(vecnorm_path), DummyVecEnv([lambda: env]))
         norm.training, norm.norm_reward = False, False
-    episodes = []
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        o = norm.normalize_obs(obs) if norm is not None else obs
+        return model.predict(o, deterministic=True)[0]
+
     try:
-        for seed in seeds:
-            obs, info = env.reset(seed=int(seed))
-            distances, rpm, crashed = [info['distance_m']], [], False
-            for _ in range(env.task.max_steps):
-                o = norm.normalize_obs(obs) if norm is not None else obs
-                action, _ = model.predict(o, deterministic=True)
-                obs, _, terminated, truncated, info = env.step(action)
-                distances.append(info['distance_m'])
-                rpm.append(info['mean_rotor_rpm'])
-                if terminated:
-                    crashed = True
-                    break
-                if truncated:
-                    break
-            tail = int(round(LAST_S * cfg.configs()[1].ctrl_freq_hz))
-            episodes.append({'seed': int(seed), 'crashed': crashed,
-                             'distance_last_5s_m': float(np.mean(distances[-tail:])),
-                             'mean_rotor_rpm': float(np.mean(rpm)) if rpm else 0.0,
-                             'distance_m': distances, 'rotor_rpm': rpm})
+        return fly_and_score(env, act, seeds)
     finally:
         env.close()
+
+
+def fly_and_score(env: HoverEnv, act: Callable[[np.ndarray], np.ndarray],
+                  seeds) -> dict[str, Any]:
+    """Fly ``act(observation) -> action`` in ``env`` from each seed's start until the episode
+    ends; the metric of :func:`evaluate`."""
+    episodes = []
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        distances, rpm, crashed = [info['distance_m']], [], False
+        for _ in range(env.task.max_steps):
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            distances.append(info['distance_m'])
+            rpm.append(info['mean_rotor_rpm'])
+            if terminated:
+                crashed = True
+                break
+            if truncated:
+                break
+        tail = int(round(LAST_S * env.sim.cfg.ctrl_freq_hz))
+        episodes.append({'seed': int(seed), 'crashed': crashed,
+                         'distance_last_5s_m': float(np.mean(distances[-tail:])),
+                         'mean_rotor_rpm': float(np.mean(rpm)) if rpm else 0.0,
+                         'distance_m': distances, 'rotor_rpm': rpm})
     ok = [e['distance_last_5s_m'] for e in episodes if not e['crashed']]
     return {'episodes': episodes, 'crashes': sum(e['crashed'] for e in episodes),
             'mean_distance_last_5s_m': float(np.mean([e['distance_last_5s_m']
