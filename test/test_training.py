@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
+import pickle
+import shutil
 import signal
 import subprocess
 import uuid
@@ -11,12 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from process_tree import alive, descendants, environ, script_name, start_training
 from quad_rl.paths import share_dir
 from quad_rl.ros.graph import node_executable
 from quad_rl.ros.lockstep_env import graph_env_factory
 from quad_rl.train_config import TrainConfig, load_train_config
+import quad_rl.training
 from quad_rl.training import train
 
 SHORT = {'task': {'episode_s': 2.0}, 'eval_seeds': [10000, 10001],
@@ -64,6 +69,57 @@ def test_training_in_process_and_over_the_graph_learn_the_same_policy(ros_env, t
         results.append(json.loads((run / 'eval.json').read_text()))
     assert [e['distance_last_5s_m'] for e in results[0]['episodes']] == [
         e['distance_last_5s_m'] for e in results[1]['episodes']]
+
+
+def learning_state(model, norm) -> dict:
+    """What a resumed run must continue from: policy, optimizer and normalization."""
+    return {'timesteps': model.num_timesteps,
+            'policy': copy.deepcopy(model.policy.state_dict()),
+            'optimizer': copy.deepcopy(model.policy.optimizer.state_dict()),
+            'normalization': [copy.deepcopy(vars(rms)) for rms in (norm.obs_rms, norm.ret_rms)]}
+
+
+def same(a, b) -> bool:
+    """Exact equality through the dicts, lists, tensors and arrays of a learning state."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    return bool(np.array_equal(a, b))
+
+
+def test_resume_continues_from_the_checkpoints_policy_optimizer_and_normalization(
+        tmp_path, monkeypatch):
+    # Not compared with an uninterrupted run: that cannot be equal, because a resumed run seeds
+    # its RNGs and envs again, starts new episodes (SB3 saves no last observation) and its
+    # VecNormalize counts those first observations. So the state that learn() starts from is
+    # recorded and compared with the checkpoint files instead.
+    from stable_baselines3 import PPO
+    started = []
+
+    class RecordingPPO(PPO):
+        def learn(self, *args, **kwargs):
+            started.append(learning_state(self, self.get_vec_normalize_env()))
+            return super().learn(*args, **kwargs)
+
+    monkeypatch.setattr(quad_rl.training, 'algorithm_class', lambda name: RecordingPPO)
+    hyper = {'n_steps': 64, 'batch_size': 32, 'n_epochs': 2}
+    run = train(config(graph='in-process', total_timesteps=128, eval_seeds=[10000],
+                       hyperparameters=hyper), tmp_path, progress=False)
+    saved = shutil.copytree(run / 'checkpoints', tmp_path / 'saved')
+    train(config(graph='in-process', total_timesteps=256, eval_seeds=[10000],
+                 hyperparameters=hyper), tmp_path, run_dir=run, progress=False)
+    with open(saved / 'latest_vecnormalize.pkl', 'rb') as f:
+        checkpoint = learning_state(PPO.load(str(saved / 'latest.zip'), device='cpu'),
+                                    pickle.load(f))
+    fresh, resumed = started
+    assert checkpoint['timesteps'] == 128 and checkpoint['optimizer']['state']
+    assert same(resumed, checkpoint)
+    for part in ('timesteps', 'policy', 'optimizer', 'normalization'):
+        assert not same(fresh[part], checkpoint[part]), part
+    assert json.loads((run / 'eval.json').read_text())['train_steps'] == 256
 
 
 def test_the_shipped_config_loads_and_bad_values_are_one_line_errors(tmp_path):
