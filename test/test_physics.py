@@ -9,7 +9,7 @@ import pytest
 
 from quad_rl.config import ConfigError
 from quad_rl.physics import (RPM_TO_RAD_S, QuadrotorSim, SimConfig, drag_force_n,
-                             ground_effect_gain, hover_rpm_at)
+                             ground_effect_gain, hover_rpm_at, p, rotor_thrust_n)
 
 
 def make_sim(**overrides) -> QuadrotorSim:
@@ -79,13 +79,17 @@ def test_yaw_torque_imbalance_spins_the_right_way():
     assert state.angular_velocity_rad_s[2] == pytest.approx(expected_rate, rel=1e-3)
 
 
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
 def test_drag_opposes_airspeed_and_vanishes_without_it():
     cfg = SimConfig()
     rpm = np.full(4, cfg.hover_rpm)
     rng = np.random.default_rng(0)
     for _ in range(20):
-        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-        rotation = q * np.sign(np.linalg.det(q))
+        rotation = random_rotation(rng)
         airspeed = rng.normal(size=3)
         force = drag_force_n(rotation, rpm, airspeed, cfg.kd_xy, cfg.kd_z)
         assert force @ airspeed < 0
@@ -93,6 +97,41 @@ def test_drag_opposes_airspeed_and_vanishes_without_it():
     # Level flight along body x: kD_xy times the summed rotor speed in rad/s.
     force = drag_force_n(np.eye(3), rpm, np.array([1.0, 0, 0]), cfg.kd_xy, cfg.kd_z)
     assert force[0] == pytest.approx(-cfg.kd_xy * 4 * cfg.hover_rpm * 2 * math.pi / 60)
+
+
+def test_drag_uses_kd_z_along_body_z_and_kd_xy_across_it():
+    kd_xy, kd_z = 2e-7, 7e-7
+    rpm = np.array([14000.0, 15000.0, 13000.0, 14500.0])
+    omega_sum = rpm.sum() * 2 * math.pi / 60
+    rng = np.random.default_rng(1)
+    for rotation in [np.eye(3)] + [random_rotation(rng) for _ in range(5)]:
+        # Airspeed along one body axis: drag along that axis with that axis' coefficient.
+        for axis, kd in zip(range(3), (kd_xy, kd_xy, kd_z)):
+            airspeed = 1.7 * rotation[:, axis]
+            np.testing.assert_allclose(drag_force_n(rotation, rpm, airspeed, kd_xy, kd_z),
+                                       -kd * omega_sum * airspeed, rtol=1e-12, atol=1e-18)
+        airspeed = rotation @ [0.6, -0.9, 1.3]  # along every body axis at once
+        expected = -rotation @ np.diag([kd_xy, kd_xy, kd_z]) @ rotation.T @ airspeed * omega_sum
+        np.testing.assert_allclose(drag_force_n(rotation, rpm, airspeed, kd_xy, kd_z), expected,
+                                   rtol=1e-12, atol=1e-18)
+
+
+@pytest.mark.parametrize('wind', [[0.8, 0.0, 0.0], [0.0, -0.8, 0.0], [0.0, 0.0, 0.8]])
+def test_wind_along_each_axis_accelerates_a_level_body_with_that_axis_drag(wind):
+    # Level, without ground effect, at hover rpm: thrust cancels gravity exactly and drag is
+    # the only force, kd * sum(omega) * (wind - v); PyBullet updates v by F/m dt per substep.
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0], ground_effect=False,
+                    kd_xy=2e-7, kd_z=7e-7)
+    sim = QuadrotorSim(cfg)
+    sim.set_disturbance(wind_mps=wind)
+    state = step_rpm(sim, [cfg.hover_rpm] * 4)
+    wind = np.array(wind)
+    kd = cfg.kd_z if wind[2] else cfg.kd_xy
+    rate = kd * 4 * cfg.hover_rpm * RPM_TO_RAD_S / cfg.mass_kg / cfg.pyb_freq_hz
+    v = np.zeros(3)
+    for _ in range(cfg.substeps):
+        v = v + rate * (wind - v)
+    np.testing.assert_allclose(state.velocity_mps, v, rtol=1e-9, atol=1e-12)
 
 
 def test_drag_in_the_simulator_uses_airspeed_so_wind_pushes_a_body_at_rest():
@@ -122,6 +161,38 @@ def test_ground_effect_raises_thrust_near_the_ground_and_not_at_one_metre():
     expected = ground_effect_gain(np.array([0.05]), cfg)[0] * cfg.gravity_mps2 * cfg.ctrl_dt_s
     assert low_off.velocity_mps[2] == pytest.approx(0.0, abs=1e-12)
     assert low.velocity_mps[2] == pytest.approx(expected, rel=0.02)
+
+
+def test_ground_effect_lifts_only_while_the_rotors_face_the_floor():
+    cfg = SimConfig()
+    rpm, height = np.full(4, cfg.hover_rpm), np.full(4, 0.05)
+    plain = cfg.kf * rpm ** 2
+    lifted = plain * (1.0 + ground_effect_gain(height, cfg))
+    for axis in range(2):
+        for tilt_deg in (0, 30, 80, 100, 150, 180):
+            rpy = np.zeros(3)
+            rpy[axis] = math.radians(tilt_deg)
+            quaternion = p.getQuaternionFromEuler(rpy.tolist())
+            expected = lifted if tilt_deg < 90 else plain
+            np.testing.assert_array_equal(rotor_thrust_n(rpm, height, quaternion, cfg), expected)
+            assert np.array_equal(
+                rotor_thrust_n(rpm, height, quaternion, SimConfig(ground_effect=False)), plain)
+
+
+def test_an_inverted_vehicle_near_the_floor_gets_no_ground_effect():
+    # Upside down 8 cm up at hover rpm, without drag, thrust pushes down: it falls at 2 g,
+    # with or without the ground effect; upright at that height the ground effect lifts it.
+    falls = []
+    for ground_effect in (True, False):
+        sim = make_sim(initial_position_m=[0.0, 0.0, 0.08], ground_effect=ground_effect,
+                       drag=False)
+        sim.reset(position_m=[0.0, 0.0, 0.08], rpy_rad=[math.pi, 0.0, 0.0])
+        falls.append(step_rpm(sim, [sim.cfg.hover_rpm] * 4).velocity_mps)
+    cfg = SimConfig()
+    assert np.array_equal(falls[0], falls[1])
+    assert falls[0][2] == pytest.approx(-2 * cfg.gravity_mps2 * cfg.ctrl_dt_s, rel=1e-9)
+    upright = step_rpm(make_sim(initial_position_m=[0.0, 0.0, 0.08]), [cfg.hover_rpm] * 4)
+    assert upright.velocity_mps[2] > 1e-3
 
 
 def test_constant_world_force_accelerates_the_body_at_f_over_m():
