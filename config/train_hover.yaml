@@ -8,7 +8,11 @@
 # - log_std_init -1.3: exploration that does not crash every episode in the first 0.5 s.
 algo: ppo
 seed: 0
-total_timesteps: 250000
+# At most this many steps: training stops at the first evaluation (every 25 000 steps, in
+# process on the 20 held-out starts) with no crash and a mean distance under 5 cm.
+total_timesteps: 400000
+eval_every_steps: 25000
+stop_distance_m: 0.05
 graph: composed
 n_envs: 4
 normalize: true

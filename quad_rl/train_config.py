@@ -34,6 +34,11 @@ class TrainConfig:
     normalize: bool = field(True, 'VecNormalize observations and rewards.')
     checkpoint_every_steps: int = field(25000, 'Atomic checkpoint period, steps.')
     eval_seeds: list = field(list(range(10000, 10020)), 'Held-out evaluation seeds.')
+    eval_every_steps: int = field(0, 'Evaluate the policy in process on eval_seeds every this '
+                                  'many steps (0 = only at the end); a row of evals.csv each.')
+    stop_distance_m: float = field(0.0, 'With eval_every_steps: stop training at the first '
+                                   'evaluation with no crash and a mean distance to target '
+                                   'over the last 5 s below this, m (0 = never stop early).')
     torch_threads: int = field(1, 'torch.set_num_threads (tiny networks are faster on one).')
     hyperparameters: dict = field({}, 'Keyword arguments of the SB3 algorithm.')
     task: dict = field({}, 'HoverTaskConfig overrides.')
@@ -59,6 +64,13 @@ class TrainConfig:
         for name in ('total_timesteps', 'n_envs', 'checkpoint_every_steps', 'torch_threads'):
             value = getattr(self, name)
             require(isinstance(value, int) and value > 0, name, value, 'an integer > 0')
+        require(isinstance(self.eval_every_steps, int) and self.eval_every_steps >= 0,
+                'eval_every_steps', self.eval_every_steps, 'an integer >= 0')
+        require(isinstance(self.stop_distance_m, (int, float)) and self.stop_distance_m >= 0,
+                'stop_distance_m', self.stop_distance_m, 'a value >= 0')
+        require(not self.stop_distance_m or self.eval_every_steps, 'stop_distance_m',
+                self.stop_distance_m, '0 unless eval_every_steps is set (it stops at an '
+                'evaluation)')
         require(len(self.eval_seeds) > 0, 'eval_seeds', self.eval_seeds, 'at least one seed')
         require(self.on_node_loss in NODE_LOSS_POLICIES, 'on_node_loss', self.on_node_loss,
                 f'one of {", ".join(NODE_LOSS_POLICIES)}')

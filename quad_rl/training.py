@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from quad_rl.config import ConfigError
-from quad_rl.evaluation import SERIES, evaluate, in_process_env, plot_evaluation
+from quad_rl.evaluation import SERIES, evaluate, fly_and_score, in_process_env, plot_evaluation
 from quad_rl.files import write_atomically
 from quad_rl.processes import NodeLost
 from quad_rl.train_config import algorithm_class, TrainConfig
@@ -27,6 +27,9 @@ STOP = threading.Event()
 # One row per finished training episode (episodes.csv): the env metric beside the own reward.
 EPISODE_COLUMNS = ('timesteps', 'env', 'length', 'reward_return', 'env_return',
                    'mean_distance_m', 'final_distance_m')
+# One row per evaluation during training (evals.csv); train_wall_s leaves evaluations out.
+EVAL_COLUMNS = ('timesteps', 'train_wall_s', 'mean_distance_last_5s_m', 'crashes',
+                'mean_rotor_rpm')
 # (cfg, log folder) -> the run's cfg.n_envs envs as one SB3 VecEnv: how train() gets its envs.
 VecEnvFactory = Callable[[TrainConfig, Path], Any]
 
@@ -91,6 +94,50 @@ class EpisodeLog:
         self._file.close()
 
 
+class PeriodicEvaluation:
+    """The policy as it trains, flown deterministically in process (bit-identical to the
+    graph, which it leaves untouched) from the held-out starts every ``eval_every_steps``:
+    a row of EVAL_COLUMNS in ``path`` each (rows after a resumed checkpoint dropped), and
+    whether it hovers (``stop_distance_m``: no crash, mean distance below it)."""
+
+    def __init__(self, cfg: TrainConfig, path: Path, resumed_at: int):
+        self.cfg = cfg
+        rows = []
+        if path.exists():
+            rows = [r for r in path.read_text().splitlines()[1:]
+                    if r and int(r.split(',')[0]) <= resumed_at]
+        path.write_text(','.join(EVAL_COLUMNS) + '\n' + ''.join(r + '\n' for r in rows))
+        self.path = path
+        self.next = (resumed_at // cfg.eval_every_steps + 1) * cfg.eval_every_steps
+        self.env = in_process_env(cfg)
+        self.wall_s = 0.0  # spent evaluating, s
+
+    def due(self, timesteps: int) -> bool:
+        return timesteps >= self.next
+
+    def run(self, model, vecnorm, timesteps: int, train_wall_s: float) -> dict:
+        started = time.monotonic()
+
+        def act(obs):
+            o = vecnorm.normalize_obs(obs) if vecnorm is not None else obs
+            return model.predict(o, deterministic=True)[0]
+        result = fly_and_score(self.env, act, self.cfg.eval_seeds)
+        with self.path.open('a') as f:
+            f.write(f'{timesteps},{train_wall_s:.3f},{result["mean_distance_last_5s_m"]:.6g},'
+                    f'{result["crashes"]},{result["mean_rotor_rpm"]:.6g}\n')
+        while self.next <= timesteps:
+            self.next += self.cfg.eval_every_steps
+        self.wall_s += time.monotonic() - started
+        return result
+
+    def hovers(self, result: dict) -> bool:
+        return bool(self.cfg.stop_distance_m and result['crashes'] == 0
+                    and result['mean_distance_last_5s_m'] < self.cfg.stop_distance_m)
+
+    def close(self) -> None:
+        self.env.close()
+
+
 def read_episode_log(path: Path) -> np.ndarray:
     """episodes.csv as a structured array (named by EPISODE_COLUMNS)."""
     return np.genfromtxt(path, delimiter=',', names=True, ndmin=1)
@@ -149,6 +196,9 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
             self.distances: list[float] = []
             self.next_checkpoint = (self.model.num_timesteps // cfg.checkpoint_every_steps
                                     + 1) * cfg.checkpoint_every_steps
+            self.evals = (PeriodicEvaluation(cfg, run_dir / 'evals.csv',
+                                             self.model.num_timesteps)
+                          if cfg.eval_every_steps else None)
 
         def _on_step(self) -> bool:
             if STOP.is_set():
@@ -164,13 +214,32 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
             if self.model.num_timesteps >= self.next_checkpoint:
                 save_atomically(self.model, vecnorm, run_dir / 'checkpoints', 'latest')
                 self.next_checkpoint += cfg.checkpoint_every_steps
+            if self.evals is not None and self.evals.due(self.model.num_timesteps):
+                return self._evaluate()
+            return True
+
+        def _evaluate(self) -> bool:
+            """An evaluation during training; False (stop) once the policy hovers."""
+            steps = self.model.num_timesteps
+            wall = time.monotonic() - started - self.evals.wall_s
+            result = self.evals.run(self.model, vecnorm, steps, wall)
+            self.bar.write(f'  {steps} steps, {wall:.0f} s: mean distance over the last 5 s '
+                           f'{result["mean_distance_last_5s_m"]:.3f} m, crashes '
+                           f'{result["crashes"]}/{len(result["episodes"])}')
+            if self.evals.hovers(result):
+                self.bar.write(f'  hovers (< {cfg.stop_distance_m:g} m, no crash): stopping')
+                return False
             return True
 
         def _on_training_end(self) -> None:
             self.bar.close()
             self.log.close()
+            if self.evals is not None:
+                eval_wall_s[0] = self.evals.wall_s
+                self.evals.close()
 
     started = time.monotonic()
+    eval_wall_s = [0.0]  # time spent in evaluations during training, set when it ends
     try:
         model.learn(total_timesteps=max(0, cfg.total_timesteps - model.num_timesteps),
                     callback=Progress(), reset_num_timesteps=False, tb_log_name='run')
@@ -187,14 +256,15 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
         save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
         venv.close()
         raise KeyboardInterrupt from None
-    wall_s = time.monotonic() - started
+    wall_s = time.monotonic() - started - eval_wall_s[0]
     save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
     final = save_atomically(model, vecnorm, run_dir, 'final')
     venv.close()
     result = evaluate(final, cfg, cfg.eval_seeds,
                       vecnorm_path=run_dir / 'final_vecnormalize.pkl')
     result.update(train_wall_s=wall_s, train_steps=int(model.num_timesteps),
-                  train_steps_per_s=model.num_timesteps / max(wall_s, 1e-9))
+                  train_steps_per_s=model.num_timesteps / max(wall_s, 1e-9),
+                  eval_wall_s=eval_wall_s[0])
     summary = {k: v for k, v in result.items() if k != 'episodes'}
     summary['episodes'] = [{k: v for k, v in e.items() if k not in SERIES}
                            for e in result['episodes']]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import os
 import pickle
@@ -215,3 +216,23 @@ def test_the_learner_executable_names_the_missing_peers(ros_env):
     errors = [line for line in proc.stderr.splitlines() if 'error' in line]
     assert proc.returncode == 2
     assert len(errors) == 1 and 'missing simulator odom publisher' in errors[0], proc.stderr
+
+
+def test_evaluations_during_training_are_logged_and_stop_it_once_it_hovers(tmp_path):
+    # Every 256 steps the policy flies the held-out starts in process; a bound no policy can
+    # miss (100 m, and episodes too short to crash) stops training at the first of them.
+    cfg = config(graph='in-process', total_timesteps=2048, eval_every_steps=256,
+                 stop_distance_m=100.0, task={'episode_s': 0.5},
+                 hyperparameters={'n_steps': 128, 'batch_size': 64})
+    run = train(cfg, tmp_path, progress=False)
+    rows = (run / 'evals.csv').read_text().splitlines()
+    assert rows[0].split(',') == ['timesteps', 'train_wall_s', 'mean_distance_last_5s_m',
+                                  'crashes', 'mean_rotor_rpm']
+    assert len(rows) == 2 and int(rows[1].split(',')[0]) == 256
+    assert json.loads((run / 'eval.json').read_text())['train_steps'] == 256
+    # Without the bound it trains its budget and evaluates every 256 steps.
+    longer = train(dataclasses.replace(cfg, stop_distance_m=0.0), tmp_path / 'b',
+                   progress=False)
+    steps = [int(r.split(',')[0]) for r in (longer / 'evals.csv').read_text().splitlines()[1:]]
+    assert steps == list(range(256, 2049, 256))
+    assert json.loads((longer / 'eval.json').read_text())['train_steps'] == 2048

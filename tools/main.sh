@@ -1,7 +1,14 @@
 #!/usr/bin/env bash
-# The main job: set everything up, then a short PPO training run over the real ROS 2 graph
-# (simulator and reward node as their own processes) that ends with an evaluation on held-out
-# seeds: runs/main/<run>/eval.png, eval.json, final.zip. Extra arguments go to quad-rl train.
+# The main job: set everything up, then train the shipped recipe with PPO over the real ROS 2
+# graph (each env's simulator and reward node as their own processes) until the policy hovers
+# (under 5 cm on the 20 held-out starts, no crash; at most 400 000 steps), recording a bag,
+# and end with an evaluation: runs/main/<run>/eval.png, eval.json, evals.csv, final.zip,
+# bags/. QUAD_RL_MAIN_STEPS=N caps the steps lower, for a quick look. Extra arguments go to
+# quad-rl train.
 set -euo pipefail
 . "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
-quad-rl train --graph processes --steps "${QUAD_RL_MAIN_STEPS:-30000}" --out runs/main "$@"
+steps=()
+if [ -n "${QUAD_RL_MAIN_STEPS:-}" ]; then steps=(--steps "$QUAD_RL_MAIN_STEPS"); fi
+start=$(date +%s)
+quad-rl train --graph processes "${steps[@]}" --out runs/main "$@"
+echo "main job: $(( $(date +%s) - start )) s wall in all"

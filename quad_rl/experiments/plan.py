@@ -169,7 +169,9 @@ def plan(exp: ExperimentConfig, budget_name: str, out: Path) -> list[Run]:
             data = merge(data, level.train)
         data = merge(data, budget.train)
         for seed in range(budget.seeds):
-            data.update(seed=seed, total_timesteps=budget.steps, eval_seeds=eval_seeds)
+            # Every run trains exactly its budget: no stopping early once it hovers.
+            data.update(seed=seed, total_timesteps=budget.steps, eval_seeds=eval_seeds,
+                        eval_every_steps=0, stop_distance_m=0.0)
             where = 'experiment run ' + ', '.join(
                 f'{axis}={level.name}' for axis, level in zip(exp.axes, variant))
             try:
