@@ -1,10 +1,12 @@
 """Child processes of a run and their supervision, ROS-free: each child in its own process
 group, dying with its parent, stopped together at the end; the environment every child gets
-(localhost-only DDS discovery, a domain of its own); and what a run does when one of its peers
-is lost (:class:`NodeLost`, ``NODE_LOSS_POLICIES``)."""
+(localhost-only DDS discovery, a domain of its own, :class:`DomainLease` where it must be the
+host's only user of it); and what a run does when one of its peers is lost
+(:class:`NodeLost`, ``NODE_LOSS_POLICIES``)."""
 
 from __future__ import annotations
 
+import fcntl
 import os
 import random
 import signal
@@ -17,6 +19,9 @@ from quad_rl.paths import config_dir
 
 # What a lockstep env does when a peer node is lost (TrainConfig.on_node_loss).
 NODE_LOSS_POLICIES = ('stop', 'wait', 'restart')
+# The domain ids ros_environment() draws from: the lower range that ROS documents as safe on
+# Linux. The tests lease theirs from it (DomainLease); experiment runs use the upper one.
+RANDOM_DOMAINS = range(1, 102)
 
 
 class NodeLost(RuntimeError):
@@ -36,12 +41,64 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
                                                            'LOCALHOST'),
            'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
     if domain_id is None:
-        domain_id = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 101))
+        domain_id = int(os.environ.get('ROS_DOMAIN_ID') or random.choice(RANDOM_DOMAINS))
     env['ROS_DOMAIN_ID'] = str(domain_id)
     profile = config_dir() / 'fastdds_localhost.xml'
     if profile.exists():
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     return env
+
+
+class DomainLease:
+    """A ROS domain id that no other lease on this host holds while this one is open: an
+    exclusive ``flock`` on ``/tmp/quad_rl-ros-domain-<id>.lock`` (the host's /tmp, not TMPDIR,
+    which differs between sessions). The kernel drops the lock when the holder closes it or
+    dies, so a killed holder never leaves a domain taken. A random draw alone lets two
+    processes pick the same domain, and then graphs with the same names cross."""
+
+    def __init__(self, domain: int, fd: int):
+        self.domain = domain
+        self._fd = fd
+
+    @classmethod
+    def take(cls, domains, lock_dir: Path = Path('/tmp')) -> 'DomainLease | None':
+        """A lease on one of ``domains`` (tried in random order), or None if all are held."""
+        candidates = list(domains)
+        random.SystemRandom().shuffle(candidates)
+        for domain in candidates:
+            fd = _open_lock_file(lock_dir / f'quad_rl-ros-domain-{domain}.lock')
+            if fd is None:
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                continue
+            return cls(domain, fd)
+        return None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def _open_lock_file(path: Path) -> int | None:
+    """Open (creating it if needed) a lock file that another user may have created: read-only,
+    without O_CREAT on an existing file (fs.protected_regular refuses that in /tmp), readable
+    by all; None if another user's file cannot be read (its domain counts as held)."""
+    try:
+        return os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        pass
+    except PermissionError:
+        return None
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:  # created meanwhile by another process
+        return _open_lock_file(path)
+    os.fchmod(fd, 0o644)  # whatever the umask
+    return fd
 
 
 def apply_ros_environment(domain_id: int | None = None) -> dict[str, str]:

@@ -1,29 +1,32 @@
-"""Shared fixtures: every ROS test runs in its own random domain, localhost only."""
+"""Shared fixtures: every ROS test runs in a domain of its own on this host, localhost only."""
 
 from __future__ import annotations
 
 import os
-import random
 import uuid
 
 import pytest
 
 from quad_rl.processes import ros_environment
+from ros_domains import lease_domain
 
 
 @pytest.fixture
-def ros_env(monkeypatch) -> dict[str, str]:
-    """A fresh ROS_DOMAIN_ID in 1..101 with LOCALHOST discovery, set in this process (for
-    rclpy contexts created by the test) and returned for child processes."""
-    env = ros_environment(domain_id=random.SystemRandom().randint(1, 101))
-    for key, value in env.items():
+def ros_env(monkeypatch):
+    """A ROS_DOMAIN_ID of this test's own (lease_domain) with LOCALHOST discovery, set in this
+    process (for rclpy contexts created by the test) and returned for child processes."""
+    lease = lease_domain()
+    for key, value in ros_environment(domain_id=lease.domain).items():
         monkeypatch.setenv(key, value)
-    return dict(os.environ)
+    yield dict(os.environ)
+    lease.release()
 
 
 @pytest.fixture
 def ros_namespace() -> str:
-    """A namespace of its own, so even a run that drew the same domain id cannot cross."""
+    """A namespace of its own, so that not even a graph outside the tests' domain leases (a
+    user's, in the same domain) can cross; a test that cannot choose its namespace (a training
+    run's /quad_0) relies on the lease alone."""
     return f'/t{uuid.uuid4().hex[:12]}'
 
 

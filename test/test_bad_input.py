@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import re
 import signal
 import subprocess
@@ -42,6 +41,7 @@ from quad_rl.physics import RPM_TO_RAD_S, SimConfig  # noqa: E402
 from quad_rl.pid_control import PidConfig  # noqa: E402
 from quad_rl.reward import RewardConfig  # noqa: E402
 from quad_rl.train_config import load_train_config  # noqa: E402
+from ros_domains import lease_domain  # noqa: E402
 
 NAN, INF = float('nan'), float('inf')
 PYB_HZ, TICKS = 240, 8                 # the simulator's default rates: 30 Hz control
@@ -294,17 +294,18 @@ def test_a_bad_node_parameter_exits_2_with_one_error_line_before_starting(
 
 @pytest.fixture(scope='module')
 def domain():
-    """(environment, rclpy context) of a random ROS domain, localhost only, for this module's
-    node processes (as conftest's ros_env, which is per test: these outlive one test)."""
+    """(environment, rclpy context) of a ROS domain of this module's own, localhost only, for
+    its node processes (as conftest's ros_env, which is per test: these outlive one test)."""
     import rclpy
-    env = ros_environment(domain_id=random.SystemRandom().randint(1, 101))
+    lease = lease_domain()
     with pytest.MonkeyPatch.context() as mp:
-        for key, value in env.items():
+        for key, value in ros_environment(domain_id=lease.domain).items():
             mp.setenv(key, value)
         context = rclpy.Context()
         rclpy.init(context=context)
         yield dict(os.environ, RCUTILS_LOGGING_BUFFERED_STREAM='0'), context
         rclpy.try_shutdown(context=context)
+    lease.release()
 
 
 class NodeProcess:

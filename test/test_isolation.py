@@ -1,11 +1,13 @@
-"""Isolation: everything the project starts discovers on localhost only, and two graphs in
-different ROS domains, with the same node names and namespaces, run side by side without
-seeing each other: each gives exactly the rollout of its own seed."""
+"""Isolation: everything the project starts discovers on localhost only, a domain lease is the
+host's only holder of its domain, and two graphs in different ROS domains, with the same node
+names and namespaces, run side by side without seeing each other: each gives exactly the
+rollout of its own seed."""
 
 from __future__ import annotations
 
 import os
 import random
+import subprocess
 import sys
 from pathlib import Path
 
@@ -15,7 +17,9 @@ import pytest
 pytest.importorskip('rclpy')
 
 from quad_rl.paths import share_dir  # noqa: E402
-from quad_rl.processes import apply_ros_environment, node_processes, ros_environment  # noqa: E402
+from quad_rl.experiments.runner import RUN_DOMAINS  # noqa: E402
+from quad_rl.processes import (RANDOM_DOMAINS, DomainLease, apply_ros_environment,  # noqa: E402
+                               node_processes, ros_environment)
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
 
 ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
@@ -79,6 +83,33 @@ def test_node_processes_start_with_the_ros_environment(clean_ros_environment, tm
             started = environ_of(proc.pid)
             assert {k: started.get(k) for k in env} == env
     assert all(proc.poll() is not None for proc in procs)
+
+
+def test_a_domain_lease_is_the_hosts_only_one_until_released_or_its_holder_dies(tmp_path):
+    leases = [DomainLease.take(range(5, 8), lock_dir=tmp_path) for _ in range(3)]
+    assert sorted(lease.domain for lease in leases) == [5, 6, 7]
+    assert DomainLease.take(range(5, 8), lock_dir=tmp_path) is None  # all held
+    leases[0].release()
+    again = DomainLease.take(range(5, 8), lock_dir=tmp_path)
+    assert again.domain == leases[0].domain
+    # Held by another process: taken only once that process is gone, however it died.
+    holder = subprocess.Popen(
+        [sys.executable, '-c', 'import sys, time; from pathlib import Path; '
+         'from quad_rl.processes import DomainLease; '
+         f'lease = DomainLease.take([9], lock_dir=Path({str(tmp_path)!r})); '
+         'print(lease.domain, flush=True); time.sleep(60)'], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == '9'
+        assert DomainLease.take([9], lock_dir=tmp_path) is None
+    finally:
+        holder.kill()
+        holder.wait()
+    assert DomainLease.take([9], lock_dir=tmp_path).domain == 9
+
+
+def test_a_test_holds_its_domain_and_experiment_runs_use_another_range(ros_env):
+    assert DomainLease.take([int(ros_env['ROS_DOMAIN_ID'])]) is None
+    assert not set(RUN_DOMAINS) & set(RANDOM_DOMAINS)
 
 
 @pytest.mark.parametrize('launch_file', ['fly.launch.py', 'train.launch.py'])
