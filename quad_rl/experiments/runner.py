@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -85,15 +84,11 @@ def _save_evaluation(result: dict, run_dir: Path, condition: str) -> None:
 # --- the grid (this process) ---------------------------------------------------------------
 
 # ROS domain ids for the runs: the other range ROS documents as safe on Linux, so runs never
-# share a domain with the tests and tools that draw theirs from 1..101.
+# share a domain with the tests and tools that draw theirs from 1..101. Each run holds a
+# DomainLease on its own, so no two runs on this host share one, whichever experiment they
+# belong to (nor the shell's ROS_DOMAIN_ID): a run waits for a free domain rather than share
+# one.
 RUN_DOMAINS = range(215, 233)
-
-
-def _free_domain(used: set[int]) -> int:
-    taken = used | {int(os.environ.get('ROS_DOMAIN_ID') or -1)}
-    free = [d for d in RUN_DOMAINS if d not in taken] or [
-        d for d in range(1, 102) if d not in taken]
-    return random.choice(free)
 
 
 def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int,
@@ -101,7 +96,7 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
     """Run every unfinished run of the grid, ``jobs`` at a time, each its own process on its
     own ROS domain; write the results. 0: all finished; 130: interrupted (re-run the same
     command to finish); 1: a run failed (its job.log says why)."""
-    from quad_rl.processes import die_with_parent, ros_environment
+    from quad_rl.processes import DomainLease, die_with_parent, ros_environment
     from tqdm import tqdm
 
     runs = plan(exp, budget_name, out)
@@ -122,30 +117,41 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
         for proc, _, _ in running:
             proc.send_signal(signal.SIGINT)
 
-    running: list[tuple[subprocess.Popen, Run, int]] = []
+    running: list[tuple[subprocess.Popen, Run, DomainLease]] = []
     old = {s: signal.signal(s, ask_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     failed, bar = [], tqdm(total=len(pending), unit='run', disable=not (progress and pending))
+    waiting = False  # for a free domain: said once
+    shell_domain = int(os.environ.get('ROS_DOMAIN_ID') or -1)  # never a graph of the user's
     try:
         queue = list(pending)
         while queue or running:
             while queue and len(running) < jobs and not stopping:
+                lease = DomainLease.take(d for d in RUN_DOMAINS if d != shell_domain)
+                if lease is None:
+                    if not waiting:
+                        bar.write(f'  every ROS domain {RUN_DOMAINS.start}..'
+                                  f'{RUN_DOMAINS.stop - 1} is taken by a run on this host: '
+                                  'waiting for one')
+                    waiting = True
+                    break
+                waiting = False
                 run = queue.pop(0)
                 run.directory.mkdir(parents=True, exist_ok=True)
                 spec = {'train': _as_mapping(run.cfg), 'evaluations': exp.evaluations}
                 write_atomically(run.directory / 'job.json',
                                  lambda tmp, s=spec: Path(tmp).write_text(json.dumps(s)))
-                domain = _free_domain({d for _, _, d in running})
-                env = dict(os.environ, **ros_environment(domain), PYTHONUNBUFFERED='1')
+                env = dict(os.environ, **ros_environment(lease.domain), PYTHONUNBUFFERED='1')
                 with open(run.directory / 'job.log', 'a') as log:
                     proc = subprocess.Popen(
                         [sys.executable, '-m', 'quad_rl.cli', 'experiment', '--job',
                          str(run.directory)], stdout=log, stderr=subprocess.STDOUT, env=env,
                         start_new_session=True, preexec_fn=die_with_parent)
-                running.append((proc, run, domain))
+                running.append((proc, run, lease))
             time.sleep(0.2)
             for entry in [e for e in running if e[0].poll() is not None]:
                 running.remove(entry)
-                proc, run, _ = entry
+                proc, run, lease = entry
+                lease.release()
                 if proc.returncode == 0:
                     bar.update(1)
                     bar.write(f'  finished {run.variant_name} seed {run.seed}: '
@@ -158,8 +164,10 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
                 queue.clear()
     finally:
         bar.close()
-        for proc, _, _ in running:
+        for proc, _, lease in running:
             proc.kill()
+            proc.wait()
+            lease.release()
         for s, handler in old.items():
             signal.signal(s, handler)
     finished = [run for run in runs if run.done()]
