@@ -1,13 +1,15 @@
 """Process-tree helpers for the tests that start `quad-rl train` and signal or kill parts of
 it: the descendants of a process, what each runs, whether it is alive, and a run started
-and waited for until learning has begun."""
+and waited for until it is stepping."""
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
-import time
 from pathlib import Path
+
+from waits import recorded_counts, wait_for
 
 
 def descendants(pid: int) -> list[int]:
@@ -45,18 +47,23 @@ def alive(pid: int) -> bool:
     return state not in ('Z', 'X')
 
 
-def start_training(cmd: list[str], env: dict, out: Path, settle_s: float) -> subprocess.Popen:
-    """Start `quad-rl train` in a session of its own and return once learning has begun (SB3
-    makes the TensorBoard run folder then) and ``settle_s`` more have passed; the caller
-    kills the session if the test fails."""
+def start_training(cmd: list[str], env: dict, out: Path, states: int = 10) -> subprocess.Popen:
+    """Start `quad-rl train` (graph processes, recorded) in a session of its own and return
+    once its bag holds ``states`` states of its first env, so that what the caller does next
+    lands mid-training; the caller kills the session if the test fails."""
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while not list(out.glob('*/tb/run_*')) and time.monotonic() < deadline:
-        if proc.poll() is not None:
-            break
-        time.sleep(0.2)
-    time.sleep(settle_s)
+
+    def stepped() -> int:
+        return max([recorded_counts(bag)['/quad_0/odom'] for bag in out.glob('*/bags/*')],
+                   default=0)
+    try:
+        wait_for(lambda: proc.poll() is not None or stepped() >= states, 120,
+                 f'training did not record {states} states', lambda: f'{stepped()} recorded')
+    except AssertionError:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
     if proc.poll() is not None:
         raise AssertionError(f'training ended before it was disturbed: {proc.communicate()[1]}')
     return proc

@@ -418,7 +418,7 @@ class SimulatorUnderTest(NodeProcess):
     def reset(self, **values) -> None:
         count = len(self.states)
         assert self.call(self.reset_client, **values).successful
-        assert self.spin_until(lambda: len(self.states) > count)
+        assert self.spin_until(lambda: len(self.states) > count), 'a reset gave no state'
 
     def command(self, velocity, stamp=None, names=ROTOR_NAMES) -> None:
         msg = JointState(name=list(names), velocity=[float(v) for v in velocity])

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from quad_rl.ros.recording import recording
 from quad_rl.processes import node_processes
 from quad_rl.ros.graph import node_executable, params_args
 from quad_rl.ros.nodes.recorder import wait_for_recorder
+from waits import recorded_counts, wait_for
 
 EPISODES, STEPS = 2, 30
 
@@ -164,8 +164,21 @@ def fly_recorded(env, ns, out_dir: Path, log_dir: Path, episodes=EPISODES,
                 rclpy.try_shutdown(context=context)
             proc = subprocess.run(ctrl, env=env, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE, text=True, timeout=90)
-        assert proc.returncode == 0, proc.stderr
+            assert proc.returncode == 0, proc.stderr
+            # The last state's messages may still be on their way to the recorder; the last
+            # command may never come (see the test below).
+            expected = expected_counts(ns, episodes, steps)
+            expected[f'{ns}/rotor_cmd'] -= 1
+            wait_until_recorded(bag, expected, 'the flight')
     return bag
+
+
+def wait_until_recorded(bag: Path, expected: dict[str, int], what: str) -> None:
+    """Until the recorder has flushed at least ``expected`` messages of each topic to ``bag``,
+    so stopping it loses none of them."""
+    wait_for(lambda: all(recorded_counts(bag)[t] >= n for t, n in expected.items()), 60,
+             f'the recorder did not write every message of {what}',
+             lambda: f'have {dict(recorded_counts(bag))}, want {expected}')
 
 
 def expected_counts(ns: str, episodes: int, steps: int) -> dict[str, int]:
@@ -208,7 +221,7 @@ def test_graph_bag_decodes_everywhere_counts_match_and_replay_round_trips(
         proc = subprocess.run([str(node_executable('replay')), str(bag), '--max-speed'],
                               env=ros_env, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stderr
-        time.sleep(0.5)
+        wait_until_recorded(again, counts, 'the replay')
     assert bag_messages(again) == first
 
     # One episode alone.
@@ -217,7 +230,7 @@ def test_graph_bag_decodes_everywhere_counts_match_and_replay_round_trips(
                                '--episode', '1', '--rate', '20'],
                               env=ros_env, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stderr
-        time.sleep(0.5)
+        wait_until_recorded(one, {f'{ros_namespace}/odom': STEPS + 1}, 'episode 1')
     odom = bag_messages(one)[f'{ros_namespace}/odom']
     assert odom == first[f'{ros_namespace}/odom'][STEPS + 1:]
 
@@ -242,13 +255,13 @@ def test_kill_9_leaves_every_message_up_to_the_last_chunk(ros_env, ros_namespace
         'flush_period_s': 0.2})
     bag = tmp_path / 'killed'
     with node_processes([cmd], ros_env, tmp_path / 'logs') as (rec,):
-        while not (bag / 'killed_0.mcap').exists():
-            time.sleep(0.05)
+        wait_for(lambda: (bag / 'killed_0.mcap').exists() or rec.poll() is not None, 30,
+                 'the recorder did not create its bag')
+        assert rec.poll() is None, f'the recorder exited: see {tmp_path / "logs"}'
         with node_processes(peers + [ctrl], ros_env, tmp_path / 'logs'):
-            deadline = time.monotonic() + 60
-            while (bag / 'killed_0.mcap').stat().st_size < 60_000:
-                assert time.monotonic() < deadline
-                time.sleep(0.05)
+            wait_for(lambda: (bag / 'killed_0.mcap').stat().st_size >= 60_000, 60,
+                     'the recorder did not flush 60 kB of the flight',
+                     lambda: f'{(bag / "killed_0.mcap").stat().st_size} bytes')
             os.kill(rec.pid, signal.SIGKILL)
             rec.wait()
     assert not (bag / 'metadata.yaml').exists()
@@ -276,17 +289,18 @@ def test_a_signal_finalizes_the_bag_with_a_complete_index(rclpy_context, ros_env
     from quad_rl.ros.protocol import LOOP_QOS
     from quad_rl.ros.runtime import wait_until
     cmd = [str(node_executable('recorder'))] + params_args(overrides={
-        'namespaces': f'["{ros_namespace}"]', 'out_dir': str(tmp_path), 'name': 'sig'},
-        namespace=None)
+        'namespaces': f'["{ros_namespace}"]', 'out_dir': str(tmp_path), 'name': 'sig',
+        'flush_period_s': 0.1}, namespace=None)
     node = Node('pub', context=rclpy_context, namespace=ros_namespace)
     pub = node.create_publisher(JointState, 'rotor_speed', LOOP_QOS)
     rec = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True)
     try:
-        assert wait_until(lambda: pub.get_subscription_count() > 0, 15.0)
+        assert wait_until(lambda: pub.get_subscription_count() > 0, 15.0), 'no recorder'
         for i in range(50):
             pub.publish(rotor_message([float(i)] * 4, ticks_to_stamp(i, 30)))
-        time.sleep(1.0)
+        wait_until_recorded(tmp_path / 'sig', {f'{ros_namespace}/rotor_speed': 50},
+                            'the 50 messages')
     finally:
         rec.send_signal(sig)
         _, err = rec.communicate(timeout=15)

@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from quad_rl.config import ConfigError
 from quad_rl.experiments.plan import load_experiment, merge, plan
 from quad_rl.experiments.results import mean_ci
 from quad_rl.training import EpisodeLog, read_episode_log
+from waits import wait_for
 
 CONFIGS = sorted(p.stem for p in (Path(__file__).parent.parent / 'config' / 'experiments')
                  .glob('*.yaml'))
@@ -159,10 +159,13 @@ def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, tmp_p
     args = ['fig5_6_learning_rates', '--budget', 'tiny', '--jobs', '1', '--out', str(tmp_path)]
     runs = tmp_path / 'fig5_6_learning_rates' / 'tiny' / 'runs'
     proc = _experiment(args, env=ros_env)
-    deadline = time.monotonic() + 300
-    while len(list(runs.glob('*/*/result.json'))) < 2 and time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()[0][-3000:]
-        time.sleep(0.2)
+    try:
+        wait_for(lambda: len(list(runs.glob('*/*/result.json'))) >= 2
+                 or proc.poll() is not None, 300, 'two runs did not finish')
+    except AssertionError:
+        proc.kill()  # its runs die with it
+        raise
+    assert proc.poll() is None, proc.communicate()[0][-3000:]
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out[-3000:]

@@ -200,7 +200,7 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
            'processes', '--n-envs', '1', '--steps', '100000', '--out', str(tmp_path)]
-    proc = start_training(cmd, ros_env, tmp_path, settle_s=1.0)
+    proc = start_training(cmd, ros_env, tmp_path)
     try:
         children = descendants(proc.pid)
         sims = [pid for pid in children if '/lib/quad_rl/simulator\0' in cmdline(pid)]
@@ -237,7 +237,7 @@ def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path)
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
            'processes', '--n-envs', '1', '--steps', '1024', '--out', str(tmp_path)]
-    proc = start_training(cmd, ros_env, tmp_path, settle_s=0.5)
+    proc = start_training(cmd, ros_env, tmp_path)
     try:
         sims = [pid for pid in descendants(proc.pid)
                 if '/lib/quad_rl/simulator\0' in cmdline(pid)]

@@ -105,27 +105,30 @@ def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):
     cmd_pub = sim.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
 
     def wait_for(n: int) -> None:
+        """Until there are ``n`` states, for at most 5 s (also how long a state that must not
+        come is given)."""
         deadline = time.monotonic() + 5
         while len(states) < n and time.monotonic() < deadline:
             spin([sim], context=rclpy_context, timeout_s=0.05)
 
     future = client_node.call_async(SetParameters.Request(parameters=[parameter('seed', 1)]))
     wait_for(1)
-    assert future.done() and future.result().results[0].successful and len(states) == 1
+    assert future.done() and future.result().results[0].successful and len(states) == 1, (
+        f'the reset was not answered with one state ({len(states)} states)')
     stamp = states[-1].header.stamp
     for bad in ([float('nan')] * 4, [-100.0] * 4, [1.0] * 3):
         msg = rotor_message(np.zeros(4), stamp)
         msg.velocity = bad
         cmd_pub.publish(msg)
         wait_for(2)
-        assert len(states) == 1  # rejected: no step
+        assert len(states) == 1, f'the command {bad} stepped'  # rejected: no step
     hover = np.full(4, SimConfig().hover_rpm * RPM_TO_RAD_S)
     early = rotor_message(hover, Time(sec=stamp.sec, nanosec=stamp.nanosec + 1))
     cmd_pub.publish(early)
     wait_for(2)
-    assert len(states) == 1
+    assert len(states) == 1, 'the early command stepped'
     cmd_pub.publish(rotor_message(hover, stamp))
     wait_for(2)
-    assert len(states) == 2
+    assert len(states) == 2, 'the good command did not step'
     assert stamp_ns(states[1].header.stamp) - stamp_ns(stamp) == 1_000_000_000 // 30
     sim.destroy_node()

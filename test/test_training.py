@@ -89,7 +89,7 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     mark = uuid.uuid4().hex
     env = dict(ros_env, QUAD_RL_TEST_RUN=mark)
     env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE')
-    proc = start_training(cmd, env, tmp_path, settle_s=2.0)
+    proc = start_training(cmd, env, tmp_path)
     try:
         children = {pid: script_name(pid) for pid in descendants(proc.pid)}
         assert sorted(children.values()) == ['recorder', 'reward', 'reward', 'simulator',
