@@ -20,7 +20,8 @@ from quad_rl.ros.recording import recording
 from quad_rl.processes import NodeLost, node_processes
 from quad_rl.ros.graph import node_executable, params_args
 from process_tree import alive, cmdline, descendants, start_training
-from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.physics import SimConfig
 
 TASK = HoverTaskConfig(episode_s=2.0)
 DISTURBANCE = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.01] * 3}}
@@ -191,12 +192,20 @@ def test_a_node_the_env_did_not_start_is_found_quiet_by_its_probe(ros_env, ros_n
     assert detected_s < 2.0
 
 
+NODE_WAIT_S = 3.0
+
+
 @pytest.mark.slow
-def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
+@pytest.mark.parametrize('policy', ['stop', 'wait'])
+def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path, policy):
+    """stop: at once; wait: once the killed simulator, never restarted, has not come back
+    within node_wait_s (design §2: a node that does not come back in time is handled as
+    stop)."""
     from stable_baselines3 import PPO
     # Small actions: episodes that run to the time limit, so the kill lands mid-episode.
     config = tmp_path / 'train.yaml'
-    config.write_text('algo: ppo\nnormalize: false\ntask: {action_scale: 0.005}\n'
+    config.write_text(f'algo: ppo\nnormalize: false\non_node_loss: {policy}\n'
+                      f'node_wait_s: {NODE_WAIT_S}\ntask: {{action_scale: 0.005}}\n'
                       'hyperparameters: {n_steps: 256, batch_size: 64}\n')
     cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
            'processes', '--n-envs', '1', '--steps', '100000', '--out', str(tmp_path)]
@@ -213,18 +222,21 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     errors = [line for line in err.splitlines() if 'error:' in line]
-    print(f'\nquad-rl train: simulator killed -> exit {proc.returncode} in {exit_s:.1f} s: '
-          f'{errors}')
+    print(f'\nquad-rl train ({policy}): simulator killed -> exit {proc.returncode} in '
+          f'{exit_s:.1f} s: {errors}')
     assert proc.returncode == 3, err
     assert len(errors) == 1 and '/quad_0/simulator went quiet' in errors[0], err
     assert len(quiet_lines(err)) == 2  # the env's log line and the error line
+    if policy == 'wait':  # it did wait for the node, as long as it was told, then stopped
+        assert f'did not come back within node_wait_s={NODE_WAIT_S:g} s' in errors[0], err
+        assert exit_s >= NODE_WAIT_S
     checkpoint = next(tmp_path.glob('*/checkpoints/latest.zip'))
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
     assert not [pid for pid in children if alive(pid)]
     with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
         last = bag.episodes()[-1]
-    if 'reset' in errors[0]:  # killed between episodes: the last one had ended
-        assert last['outcome'] == 'ended'
+    if last['outcome'] == 'ended':  # killed between episodes: the last one was whole
+        assert last['states'] == HoverTask(HoverTaskConfig(), SimConfig()).max_steps + 1
     else:
         assert last['outcome'] == 'cut short' and '/quad_0/simulator' in last['reason']
 
