@@ -1,12 +1,11 @@
 """Isolation: everything the project starts discovers on localhost only, a domain lease is the
 host's only holder of its domain, and two graphs in different ROS domains, with the same node
 names and namespaces, run side by side without seeing each other: each gives exactly the
-rollout of its own seed."""
+rollout of its own seed. In one domain the same checks fail (the negative control)."""
 
 from __future__ import annotations
 
 import os
-import random
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +20,7 @@ from quad_rl.experiments.runner import RUN_DOMAINS  # noqa: E402
 from quad_rl.processes import (RANDOM_DOMAINS, DomainLease, apply_ros_environment,  # noqa: E402
                                node_processes, ros_environment)
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
+from ros_domains import lease_domain  # noqa: E402
 
 ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
                  'FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_IMPLEMENTATION')
@@ -120,6 +120,7 @@ def test_launch_files_default_to_localhost_discovery(launch_file):
 
 
 TASK = HoverTaskConfig(episode_s=1.5)
+STEPS, SEEDS = 120, {'a': 1, 'b': 2}
 
 
 def _action(k: int) -> np.ndarray:
@@ -139,36 +140,40 @@ def _rollout_rows(env, seed: int, steps: int) -> list[np.ndarray]:
     return rows
 
 
-@pytest.mark.slow
-def test_two_graphs_in_two_domains_run_side_by_side_and_never_meet(ros_env, tmp_path):
-    """Two simulator/reward process pairs under the same names in the same namespace, one per
-    domain, driven step for step in turn: each returns exactly its own seed's rollout."""
+def run_two_graphs(domains: dict[str, int], namespace: str, steps: int, log_dir: Path):
+    """Two simulator/reward process pairs under the same names in the same namespace, graph
+    'a' on ``domains['a']`` and 'b' on ``domains['b']``, driven step for step in turn. Returns
+    (the environment of each node process started, what each graph's observer listed every
+    10 steps, each graph's rows or the error that stopped it)."""
     import rclpy
     from rclpy.node import Node
 
-    from quad_rl.hover_env import HoverEnv
     from quad_rl.ros.lockstep_env import LockstepHoverEnv
 
-    steps, seeds, namespace = 120, {'a': 1, 'b': 2}, '/quad_0'
-    domains = dict(zip('ab', random.SystemRandom().sample(range(1, 102), 2)))
     before = set(children_of(os.getpid()))
     contexts, observers, envs, listings = {}, {}, {}, {'a': [], 'b': []}
+    rows: dict[str, list | Exception] = {}
     try:
         for g, domain in domains.items():
             contexts[g] = rclpy.Context()
             rclpy.init(context=contexts[g], domain_id=domain)
             observers[g] = Node(f'observer_{g}', context=contexts[g])
             envs[g] = LockstepHoverEnv(TASK, mode='processes', namespace=namespace,
-                                       context=contexts[g], log_dir=tmp_path / g)
+                                       context=contexts[g], log_dir=log_dir / g)
         started = {pid: environ_of(pid) for pid in set(children_of(os.getpid())) - before}
-        obs = {g: envs[g].reset(seed=seeds[g])[0] for g in 'ab'}
-        rows = {g: [obs[g].astype(float)] for g in 'ab'}
+        for g in 'ab':
+            rows[g] = [envs[g].reset(seed=SEEDS[g])[0].astype(float)]
         for k in range(steps):
             for g in 'ab':  # in turn: both graphs are mid-episode at every moment
-                o, reward, terminated, truncated, _ = envs[g].step(_action(k))
-                rows[g].append(np.concatenate([o, [reward, terminated, truncated]]))
-                if terminated or truncated:
-                    rows[g].append(envs[g].reset()[0].astype(float))
+                if isinstance(rows[g], Exception):
+                    continue
+                try:
+                    o, reward, terminated, truncated, _ = envs[g].step(_action(k))
+                    rows[g].append(np.concatenate([o, [reward, terminated, truncated]]))
+                    if terminated or truncated:
+                        rows[g].append(envs[g].reset()[0].astype(float))
+                except (TimeoutError, RuntimeError) as exc:  # NodeLost is one
+                    rows[g] = exc
             if k % 10 == 0:
                 for g in 'ab':
                     listings[g].append(observers[g].get_node_names_and_namespaces())
@@ -178,25 +183,65 @@ def test_two_graphs_in_two_domains_run_side_by_side_and_never_meet(ros_env, tmp_
         for g in contexts:
             observers[g].destroy_node()
             rclpy.try_shutdown(context=contexts[g])
+    return started, listings, rows
 
+
+def crossings(domains: dict[str, int], namespace: str, steps: int, started, listings,
+              rows) -> list[str]:
+    """Each isolation check that fails, in a line: empty when the graphs never met."""
+    from quad_rl.hover_env import HoverEnv
+    failed = []
     # Every node process started: localhost discovery and its graph's own domain.
-    assert len(started) == 4  # a simulator and a reward node per graph
     by_domain = sorted(env['ROS_DOMAIN_ID'] for env in started.values())
-    assert by_domain == sorted([str(domains['a'])] * 2 + [str(domains['b'])] * 2)
-    for env in started.values():
-        assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
-
+    if by_domain != sorted([str(domains['a'])] * 2 + [str(domains['b'])] * 2):
+        failed.append(f'node processes in domains {by_domain}, not 2 in each of {domains}')
+    if any(env['ROS_AUTOMATIC_DISCOVERY_RANGE'] != 'LOCALHOST' for env in started.values()):
+        failed.append('a node process discovers beyond localhost')
     # Each observer lists its own graph, once, and never a node of the other domain.
     own = [('simulator', namespace), ('reward', namespace), ('learner', namespace)]
     for g, other in (('a', 'b'), ('b', 'a')):
-        for names in listings[g]:
-            assert (f'observer_{other}', '/') not in names
-            assert all(names.count(node) <= 1 for node in own), names
-        assert all(node in listings[g][-1] for node in own), listings[g][-1]
-
+        if any((f'observer_{other}', '/') in names for names in listings[g]):
+            failed.append(f'observer {g} lists observer {other}')
+        if any(names.count(node) > 1 for names in listings[g] for node in own):
+            failed.append(f'observer {g} lists a node of its graph twice')
+        if not listings[g] or not all(node in listings[g][-1] for node in own):
+            failed.append(f'observer {g} does not list its own graph')
     # Each graph gave exactly its own seed's rollout (the in-process twin, to 1e-9).
     for g in 'ab':
-        twin = _rollout_rows(HoverEnv(TASK), seeds[g], steps)
-        assert len(rows[g]) == len(twin)
-        assert max(np.max(np.abs(a - b)) for a, b in zip(rows[g], twin)) <= 1e-9
-    assert np.max(np.abs(rows['a'][0] - rows['b'][0])) > 1e-3  # the seeds start apart
+        if isinstance(rows[g], Exception):
+            failed.append(f'graph {g} failed: {rows[g]!r}')
+            continue
+        twin = _rollout_rows(HoverEnv(TASK), SEEDS[g], steps)
+        if len(rows[g]) != len(twin) or max(np.max(np.abs(a - b))
+                                            for a, b in zip(rows[g], twin)) > 1e-9:
+            failed.append(f'graph {g} is not its own seed\'s rollout')
+    return failed
+
+
+@pytest.mark.slow
+def test_two_graphs_in_two_domains_run_side_by_side_and_never_meet(ros_env, ros_namespace,
+                                                                   tmp_path):
+    """Each graph returns exactly its own seed's rollout, and neither observer sees the other
+    domain; the seeds start apart, so a graph that returned the other's would fail."""
+    second = lease_domain()
+    try:
+        domains = {'a': int(ros_env['ROS_DOMAIN_ID']), 'b': second.domain}
+        result = run_two_graphs(domains, ros_namespace, STEPS, tmp_path)
+    finally:
+        second.release()
+    assert crossings(domains, ros_namespace, STEPS, *result) == []
+    rows = result[2]
+    assert np.max(np.abs(rows['a'][0] - rows['b'][0])) > 1e-3
+
+
+@pytest.mark.slow
+def test_with_both_graphs_in_one_domain_the_same_checks_fail(ros_env, ros_namespace, tmp_path):
+    """The negative control: the isolation checks can fail. In one domain the two graphs'
+    nodes meet, so the observers list each other and the rollouts mix."""
+    domain = int(ros_env['ROS_DOMAIN_ID'])
+    domains = {'a': domain, 'b': domain}
+    failed = crossings(domains, ros_namespace, STEPS, *run_two_graphs(
+        domains, ros_namespace, STEPS, tmp_path))
+    print('\nin one domain: ' + '; '.join(failed))
+    assert 'observer a lists observer b' in failed and 'observer b lists observer a' in failed
+    assert any(line.startswith('graph ') for line in failed), failed
