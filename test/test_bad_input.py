@@ -325,6 +325,7 @@ class NodeProcess:
         self.node = Node('probe', context=context, namespace=self.namespace)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
+        self.stepped = False
 
     def spin_until(self, ok, timeout_s: float = 5.0) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -359,6 +360,19 @@ class NodeProcess:
         new = self.log_lines()[before:]
         assert len(new) == 1, new
         return new[0]
+
+    def healthy(self) -> bool:
+        """Running, and it stepped on the good message that ended the last case (``stepped``,
+        set by a case that passed) or steps on one now."""
+        if self.proc.poll() is not None:
+            return False
+        if self.stepped:
+            return True
+        try:
+            self.good_step()
+        except AssertionError:
+            return False
+        return True
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -525,11 +539,41 @@ SIMULATOR_MESSAGES = [
 ]
 
 
+class SharedNode:
+    """The node process that a class's cases share (one start per class, not per case),
+    handed to a case only while it is healthy (NodeProcess.healthy) and started afresh
+    otherwise: a case that crashed or wedged it fails alone, not every case after it."""
+
+    def __init__(self, start):
+        self._start = start
+        self.node = None
+
+    def get(self) -> NodeProcess:
+        if self.node is not None and not self.node.healthy():
+            self.node.close()
+            self.node = None
+        if self.node is None:
+            self.node = self._start()
+        self.node.stepped = False  # until this case ends with a good step
+        return self.node
+
+    def close(self) -> None:
+        if self.node is not None:
+            self.node.close()
+
+
 @pytest.fixture(scope='class')
-def sim(domain, tmp_path_factory):
-    sim = SimulatorUnderTest(domain, tmp_path_factory.mktemp('simulator'))
-    yield sim
-    sim.close()
+def shared_node(request, domain, tmp_path_factory):
+    """The class's NODE (a NodeProcess class), shared by its cases."""
+    under_test = request.cls.NODE
+    shared = SharedNode(lambda: under_test(domain, tmp_path_factory.mktemp(under_test.__name__)))
+    yield shared
+    shared.close()
+
+
+@pytest.fixture
+def node(shared_node) -> NodeProcess:
+    return shared_node.get()
 
 
 def check_bad_message(node, prepare, send) -> None:
@@ -541,12 +585,15 @@ def check_bad_message(node, prepare, send) -> None:
     assert_one_line_naming(node.one_new_line(before), expected)
     assert len(node.answers) == count
     node.good_step()
+    node.stepped = True
 
 
 class TestSimulatorMessages:
+    NODE = SimulatorUnderTest
+
     @pytest.mark.parametrize('prepare, send', cases(SIMULATOR_MESSAGES))
-    def test_is_one_line_no_step_and_the_simulator_keeps_stepping(self, sim, prepare, send):
-        check_bad_message(sim, prepare, send)
+    def test_is_one_line_no_step_and_the_simulator_keeps_stepping(self, node, prepare, send):
+        check_bad_message(node, prepare, send)
 
 
 class RewardUnderTest(NodeProcess):
@@ -628,17 +675,12 @@ REWARD_MESSAGES = _state_cases('reward') + [
 ]
 
 
-@pytest.fixture(scope='class')
-def reward(domain, tmp_path_factory):
-    node = RewardUnderTest(domain, tmp_path_factory.mktemp('reward'))
-    yield node
-    node.close()
-
-
 class TestRewardMessages:
+    NODE = RewardUnderTest
+
     @pytest.mark.parametrize('prepare, send', cases(REWARD_MESSAGES))
-    def test_is_one_line_no_reward_and_the_node_goes_on(self, reward, prepare, send):
-        check_bad_message(reward, prepare, send)
+    def test_is_one_line_no_reward_and_the_node_goes_on(self, node, prepare, send):
+        check_bad_message(node, prepare, send)
 
 
 class DisturbanceUnderTest(RewardUnderTest):
@@ -681,14 +723,21 @@ DISTURBANCE_MESSAGES = _state_cases('disturbance') + [
 ]
 
 
-@pytest.fixture(scope='class')
-def disturbance(domain, tmp_path_factory):
-    node = DisturbanceUnderTest(domain, tmp_path_factory.mktemp('disturbance'))
-    yield node
-    node.close()
-
-
 class TestDisturbanceMessages:
+    NODE = DisturbanceUnderTest
+
     @pytest.mark.parametrize('prepare, send', cases(DISTURBANCE_MESSAGES))
-    def test_is_one_line_no_answer_and_the_node_goes_on(self, disturbance, prepare, send):
-        check_bad_message(disturbance, prepare, send)
+    def test_is_one_line_no_answer_and_the_node_goes_on(self, node, prepare, send):
+        check_bad_message(node, prepare, send)
+
+    def test_a_case_that_broke_the_shared_node_fails_alone(self, shared_node):
+        """What the cases above share: a node that a case left working is kept (after a case
+        that failed half-way it must step again first); one that a case killed is replaced
+        by a fresh one that steps, so the next case does not fail for it."""
+        first = shared_node.get()  # a case that fails before its last good step: the node
+        assert shared_node.get() is first  # still steps, so it is kept
+        os.kill(first.proc.pid, signal.SIGKILL)  # a case that crashed it
+        first.proc.wait()
+        second = shared_node.get()
+        assert second is not first and second.proc.poll() is None
+        second.good_step()
