@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from process_tree import alive, descendants, environ, script_name, start_training
+from quad_rl.evaluation import fly_and_score, in_process_env
 from quad_rl.paths import share_dir
 from quad_rl.ros.graph import node_executable
 from quad_rl.ros.lockstep_env import graph_env_factory
@@ -120,6 +121,27 @@ def test_resume_continues_from_the_checkpoints_policy_optimizer_and_normalizatio
     for part in ('timesteps', 'policy', 'optimizer', 'normalization'):
         assert not same(fresh[part], checkpoint[part]), part
     assert json.loads((run / 'eval.json').read_text())['train_steps'] == 256
+
+
+@pytest.mark.slow
+def test_ppo_in_process_learns_to_beat_the_hover_rpm_in_25k_steps(tmp_path):
+    # The shipped recipe (config/train_hover.yaml) with updates 8x as frequent, smaller and
+    # faster. It hovers only after a phase of drifting away: at 20 k steps half the seeds are
+    # still worse than the zero action. Seed 0 ends 0.10 m off against 0.37 m for the zero
+    # action (seeds 1-3: 0.08, 0.09, 0.29 m); 31 s of CPU, 48 s on 2 busy cores.
+    cfg = load_train_config(share_dir() / 'config' / 'train_hover.yaml', {
+        'graph': 'in-process', 'total_timesteps': 25_000, 'seed': 0,
+        'eval_seeds': list(range(10000, 10010))})
+    cfg.hyperparameters.update(n_steps=256, batch_size=64, learning_rate=1e-3)
+    cfg.validate()
+    trained = json.loads((train(cfg, tmp_path, progress=False) / 'eval.json').read_text())
+    env = in_process_env(cfg)
+    try:
+        hover = fly_and_score(env, lambda obs: np.zeros(4), cfg.eval_seeds)
+    finally:
+        env.close()
+    assert hover['crashes'] == 0 and trained['crashes'] == 0
+    assert trained['mean_distance_last_5s_m'] < 0.5 * hover['mean_distance_last_5s_m']
 
 
 def test_the_shipped_config_loads_and_bad_values_are_one_line_errors(tmp_path):
