@@ -24,13 +24,15 @@ from quad_rl.train_config import load_train_config
 from quad_rl.training import train
 
 
-def run(graph: str, out: Path) -> tuple[Path, float]:
+def run(graph: str, out: Path) -> tuple[Path, float, tuple[float, float]]:
+    """(run folder, wall s in all, load average before and after) of one training run."""
     cfg = dataclasses.replace(load_train_config(config_dir() / 'train_hover.yaml'),
                               graph=graph)
+    load = os.getloadavg()[0]
     started = time.monotonic()
     run_dir = train(cfg, out / graph, vec_env_factory=None if graph == 'in-process'
                     else graph_vec_env)
-    return run_dir, time.monotonic() - started
+    return run_dir, time.monotonic() - started, (load, os.getloadavg()[0])
 
 
 def plot(runs: dict, path: Path, stop_m: float) -> None:
@@ -38,16 +40,17 @@ def plot(runs: dict, path: Path, stop_m: float) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    for graph, (run_dir, _) in runs.items():
+    for graph, (run_dir, _, load) in runs.items():
         evals = np.genfromtxt(run_dir / 'evals.csv', delimiter=',', names=True, ndmin=1)
         ax.plot(evals['train_wall_s'], evals['mean_distance_last_5s_m'], 'o-',
                 label=f'{graph}: {int(evals["timesteps"][-1])} steps, '
-                      f'{evals["train_wall_s"][-1]:.0f} s')
+                      f'{evals["train_wall_s"][-1]:.0f} s (load {load[0]:.1f} -> '
+                      f'{load[1]:.1f})')
     ax.axhline(stop_m, color='k', ls='--', lw=1, label=f'{stop_m * 100:g} cm')
     ax.set_yscale('log')
     ax.set_xlabel('training wall-clock [s] (evaluations left out)')
     ax.set_ylabel('mean distance over the last 5 s [m]\n(20 held-out starts)')
-    ax.set_title(f'time to hover, shipped recipe (load average {os.getloadavg()[0]:.1f})')
+    ax.set_title('time to hover: the shipped recipe on this 2-core machine')
     ax.legend()
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110, format='png'))
     plt.close(fig)
@@ -63,14 +66,12 @@ if __name__ == '__main__':
     apply_ros_environment()
     runs = {}
     for graph in args.graphs:
-        load = os.getloadavg()[0]
-        runs[graph] = run(graph, Path(args.out))
-        evals = np.genfromtxt(runs[graph][0] / 'evals.csv', delimiter=',', names=True,
-                              ndmin=1)
+        runs[graph] = run_dir, wall, load = run(graph, Path(args.out))
+        evals = np.genfromtxt(run_dir / 'evals.csv', delimiter=',', names=True, ndmin=1)
         print(f'{graph}: {int(evals["timesteps"][-1])} steps, {evals["train_wall_s"][-1]:.0f} s '
-              f'of training ({runs[graph][1]:.0f} s wall in all), last evaluation '
+              f'of training ({wall:.0f} s wall in all), last evaluation '
               f'{evals["mean_distance_last_5s_m"][-1]:.4f} m, {int(evals["crashes"][-1])} '
-              f'crashes; load average {load:.2f} before, {os.getloadavg()[0]:.2f} after')
+              f'crashes; load average {load[0]:.2f} before, {load[1]:.2f} after')
     stop = load_train_config(config_dir() / 'train_hover.yaml').stop_distance_m
     plot(runs, Path(args.png), stop)
     print(f'wrote {args.png}')
