@@ -103,10 +103,13 @@ def test_the_vectorized_graph_env_matches_three_in_process_envs(ros_env, ros_nam
     task = HoverTaskConfig(episode_s=0.5)
     disturbance = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.02] * 3}}
 
+    # Parity, not fault detection: six node processes on a loaded 2-core machine may answer a
+    # liveness probe late (a reward node that is inside its reset callback is deaf for up to
+    # 2 s), so the probes get more time than the default 1.5 s.
     def graph(i: int):
         return lambda: LockstepHoverEnv(task, reward=REWARD, mode=mode, log_dir=tmp_path,
                                         namespace=f'{ros_namespace}/quad_{i}',
-                                        disturbance=disturbance)
+                                        disturbance=disturbance, step_timeout_s=5.0)
     vec = LockstepVecEnv([graph(i) for i in range(3)])
     twin = DummyVecEnv([lambda: HoverEnv(task, reward=REWARD, disturbance=disturbance)
                         for _ in range(3)])
