@@ -19,6 +19,7 @@ from quad_rl.bags.topics import episode_end_record, typestore
 from quad_rl.ros.recording import recording
 from quad_rl.processes import NodeLost, node_processes
 from quad_rl.ros.graph import node_executable, params_args
+from quad_rl.ros.protocol import decode_state, state_of
 from process_tree import alive, cmdline, descendants, start_training
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
@@ -228,7 +229,8 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path, po
     within node_wait_s (design §2: a node that does not come back in time is handled as
     stop)."""
     from stable_baselines3 import PPO
-    # Small actions: episodes that run to the time limit, so the kill lands mid-episode.
+    # Small actions: episodes of ~1 s (the tilt limit ends most), so the kill lands in one
+    # more often than between two.
     config = tmp_path / 'train.yaml'
     config.write_text(f'algo: ppo\nnormalize: false\non_node_loss: {policy}\n'
                       f'node_wait_s: {NODE_WAIT_S}\ntask: {{action_scale: 0.005}}\n'
@@ -261,10 +263,17 @@ def test_training_stops_with_a_checkpoint_when_a_node_dies(ros_env, tmp_path, po
     assert PPO.load(str(checkpoint), device='cpu').num_timesteps > 0
     assert not [pid for pid in children if alive(pid)]
     with Bag(next(tmp_path.glob('*/bags/*')), repair=False) as bag:
-        last = [e for e in bag.episodes() if e['namespace'] == '/quad_1'][-1]
-    if last['outcome'] == 'ended':  # killed between episodes: the last one was whole
-        assert last['states'] == HoverTask(HoverTaskConfig(), SimConfig()).max_steps + 1
-    else:
+        episodes = [e for e in bag.episodes() if e['namespace'] == '/quad_1']
+        states = {t: data for _, _, t, data in bag.messages(['/quad_1/odom'])}
+    # Every episode that ended (the last one too, when the kill fell between two) ended as the
+    # task ends one: at the time limit or outside the flight envelope.
+    task = HoverTask(HoverTaskConfig(), SimConfig())
+    for e in episodes:
+        if e['outcome'] == 'ended':
+            _, pose, twist = decode_state(states[e['end_ns']])
+            assert e['states'] == task.max_steps + 1 or task.terminated(state_of(pose, twist)), e
+    last = episodes[-1]
+    if last['outcome'] != 'ended':
         assert last['outcome'] == 'cut short' and '/quad_1/simulator' in last['reason']
 
 
