@@ -67,10 +67,13 @@ def _train(args) -> int:
     from quad_rl.train_config import load_train_config
     from quad_rl.training import request_stop, run_dir_for, train
 
+    namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
+        if args.namespaces else {'n_envs': args.n_envs}
     cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml',
                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
-                             'total_timesteps': args.steps, 'n_envs': args.n_envs})
+                             'total_timesteps': args.steps, **namespaces})
     if cfg.graph != 'in-process':
+        _cross_hosts(args.peers)
         apply_ros_environment()
     # Ctrl-C and SIGTERM ask the run to stop (checkpoint written, nodes stopped); the handler
     # only asks: raising from it could interrupt rclpy's C++ mid-call.
@@ -82,9 +85,9 @@ def _train(args) -> int:
     record = cfg.graph != 'in-process' and not args.no_record
     recorder: contextlib.AbstractContextManager = contextlib.nullcontext()
     if record:
-        from quad_rl.ros.protocol import env_namespace
+        from quad_rl.ros.lockstep_env import env_namespaces
         from quad_rl.ros.recording import recording
-        recorder = recording([env_namespace(i) for i in range(cfg.n_envs)], run_dir / 'bags',
+        recorder = recording(env_namespaces(cfg), run_dir / 'bags',
                              name=run_dir.name, env=dict(os.environ), log_dir=run_dir / 'logs')
     try:
         # Every loop topic of every env into one bag, started before the graph.
@@ -106,6 +109,30 @@ def _train(args) -> int:
     print(f'wrote {run_dir}/final.zip, eval.json, eval.png'
           + (f', bags/{run_dir.name}/' if record else ''))
     return 0
+
+
+def _cross_hosts(peers) -> None:
+    """--peers: what QUAD_RL_PEERS says (quad_rl.hosts), for this process and its children."""
+    if peers:
+        from quad_rl.hosts import PEERS_VARIABLE, peer_addresses
+        os.environ[PEERS_VARIABLE] = ' '.join(peer_addresses(' '.join(peers)))
+
+
+def _serve(args) -> int:
+    from quad_rl.paths import config_dir
+    from quad_rl.ros.peers import node_set_parameters, serve
+    from quad_rl.train_config import load_train_config, require_namespaces
+
+    require_namespaces('--namespaces', args.namespaces)
+    cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml')
+    task, sim, reward = cfg.configs()
+    _cross_hosts(args.peers)
+    stopping = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.append(True))
+    return serve(node_set_parameters(task, sim, reward, cfg.disturbance or None),
+                 args.namespaces, Path(args.out), stop=lambda: bool(stopping),
+                 restart=not args.no_restart, say=lambda line: print(line, flush=True))
 
 
 def _eval(args) -> int:
@@ -139,6 +166,11 @@ def _report(args) -> int:
     return 0
 
 
+PEERS_HELP = ('cross hosts: the IPv4 addresses of every host of the graph (this one too), '
+              'as QUAD_RL_PEERS; needs the same ROS_DOMAIN_ID on every host (default: '
+              'localhost only)')
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='quad-rl', description=__doc__)
     sub = parser.add_subparsers(dest='command', required=True)
@@ -164,7 +196,25 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--resume', help='a run folder to continue from its latest checkpoint')
     tr.add_argument('--no-record', action='store_true',
                     help='do not record the graph\'s topics to a bag (default: record)')
+    tr.add_argument('--namespaces', nargs='+', metavar='NS',
+                    help='the namespaces of the node sets, one env each (sets --n-envs; '
+                    'default /quad_0 .. /quad_<n-envs - 1>)')
+    tr.add_argument('--peers', nargs='+', metavar='ADDR', help=PEERS_HELP)
     tr.set_defaults(func=_train)
+    srv = sub.add_parser('serve', help='start and supervise the node sets (simulator, '
+                         'reward, disturbance) of this host for a learner running quad-rl '
+                         'train --graph external, here or on another host')
+    srv.add_argument('--namespaces', nargs='+', metavar='NS', default=['/quad_0'],
+                     help='one node set per namespace (default /quad_0)')
+    srv.add_argument('--config', help="training YAML whose task, sim, reward and disturbance "
+                     "sections set the nodes' parameters: the learner's (default: the "
+                     'installed config/train_hover.yaml)')
+    srv.add_argument('--peers', nargs='+', metavar='ADDR', help=PEERS_HELP)
+    srv.add_argument('--no-restart', action='store_true',
+                     help='stop (exit 3) when a node exits instead of starting it again')
+    srv.add_argument('--out', default='runs/serve',
+                     help='log folder, one subfolder per namespace (default: runs/serve)')
+    srv.set_defaults(func=_serve)
     ev = sub.add_parser('eval', help='evaluate a trained policy on held-out seeds')
     ev.add_argument('run', help='run folder written by quad-rl train')
     ev.add_argument('--episodes', type=int, default=20)

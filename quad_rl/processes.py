@@ -1,8 +1,8 @@
 """Child processes of a run and their supervision, ROS-free: each child in its own process
 group, dying with its parent, stopped together at the end; the environment every child gets
-(localhost-only DDS discovery, a domain of its own, :class:`DomainLease` where it must be the
-host's only user of it); and what a run does when one of its peers is lost
-(:class:`NodeLost`, ``NODE_LOSS_POLICIES``)."""
+(localhost-only DDS discovery unless told to cross hosts, a domain of its own,
+:class:`DomainLease` where it must be the host's only user of it); and what a run does when
+one of its peers is lost (:class:`NodeLost`, ``NODE_LOSS_POLICIES``)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from quad_rl.config import ConfigError
+from quad_rl.hosts import PEERS_VARIABLE, configured_peers, hosts_profile
 from quad_rl.paths import config_dir
 
 # What a lockstep env does when a peer node is lost (TrainConfig.on_node_loss).
@@ -36,14 +38,20 @@ class NodeLost(RuntimeError):
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
     """Environment variables for everything the project starts: localhost-only discovery, the
-    fast-discovery Fast DDS profile, and a random domain unless one is given or set."""
-    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                                           'LOCALHOST'),
+    fast-discovery Fast DDS profile, and a random domain unless one is given or set. Crossing
+    hosts is explicit (quad_rl.hosts, ``QUAD_RL_PEERS``): then SUBNET discovery with the
+    peers' profile, in the domain that must be set (the same on every host)."""
+    peers = configured_peers()
+    if peers and domain_id is None and not os.environ.get('ROS_DOMAIN_ID'):
+        raise ConfigError(f'ROS_DOMAIN_ID is not set: across hosts ({PEERS_VARIABLE}) every '
+                          'host must use the same domain, expected e.g. ROS_DOMAIN_ID=42')
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET' if peers else os.environ.get(
+               'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'),
            'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
     if domain_id is None:
         domain_id = int(os.environ.get('ROS_DOMAIN_ID') or random.choice(RANDOM_DOMAINS))
     env['ROS_DOMAIN_ID'] = str(domain_id)
-    profile = config_dir() / 'fastdds_localhost.xml'
+    profile = hosts_profile(peers) if peers else config_dir() / 'fastdds_localhost.xml'
     if profile.exists():
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     return env

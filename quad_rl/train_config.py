@@ -4,6 +4,7 @@ before anything runs, and the stable-baselines3 algorithms it names."""
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from quad_rl.reward import RewardConfig
 
 ALGOS = ('ppo', 'sac', 'a2c')
 GRAPHS = ('in-process', 'composed', 'processes', 'external')
+NAMESPACE = re.compile(r'(/[A-Za-z_][A-Za-z0-9_]*)+')
 
 
 @dataclasses.dataclass
@@ -31,6 +33,9 @@ class TrainConfig:
                        'already running, e.g. from launch/train.launch.py).')
     n_envs: int = field(1, 'Parallel envs; over the graph each is a namespaced '
                         'simulator/reward pair (/quad_0, /quad_1, ...).')
+    namespaces: list = field([], "The namespaces of the envs' node sets, one per env (empty: "
+                             '/quad_0 .. /quad_<n_envs-1>); e.g. those that quad-rl serve '
+                             'runs on other hosts, for graph external.')
     normalize: bool = field(True, 'VecNormalize observations and rewards.')
     checkpoint_every_steps: int = field(25000, 'Atomic checkpoint period, steps.')
     eval_seeds: list = field(list(range(10000, 10020)), 'Held-out evaluation seeds.')
@@ -71,6 +76,9 @@ class TrainConfig:
         require(not self.stop_distance_m or self.eval_every_steps, 'stop_distance_m',
                 self.stop_distance_m, '0 unless eval_every_steps is set (it stops at an '
                 'evaluation)')
+        require_namespaces('namespaces', self.namespaces)
+        require(not self.namespaces or len(self.namespaces) == self.n_envs, 'namespaces',
+                self.namespaces, f'one per env (n_envs={self.n_envs})')
         require(len(self.eval_seeds) > 0, 'eval_seeds', self.eval_seeds, 'at least one seed')
         require(self.on_node_loss in NODE_LOSS_POLICIES, 'on_node_loss', self.on_node_loss,
                 f'one of {", ".join(NODE_LOSS_POLICIES)}')
@@ -105,6 +113,13 @@ class TrainConfig:
         return (from_mapping(HoverTaskConfig, self.task, 'task'),
                 from_mapping(SimConfig, self.sim, 'sim'),
                 from_mapping(RewardConfig, self.reward, 'reward'))
+
+
+def require_namespaces(name: str, values: Any) -> None:
+    """Distinct ROS namespaces, each absolute (/quad_0, /lab/quad_1)."""
+    require(isinstance(values, list) and len(set(map(str, values))) == len(values)
+            and all(isinstance(v, str) and NAMESPACE.fullmatch(v) for v in values),
+            name, values, 'distinct ROS namespaces such as /quad_0')
 
 
 def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:

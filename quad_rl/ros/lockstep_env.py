@@ -4,7 +4,6 @@ state and returns when the next state and its reward have arrived, never an olde
 from __future__ import annotations
 
 import copy
-import dataclasses
 import time
 from pathlib import Path
 
@@ -19,12 +18,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from std_msgs.msg import String
 
 from quad_rl.bags.topics import episode_end_record
-from quad_rl.disturbance_params import flatten_parameters
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import RewardConfig
-from quad_rl.ros.peers import Peers
+from quad_rl.ros.peers import Peers, node_set_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
                                   LockstepClient, env_namespace, state_of)
 from quad_rl.ros.runtime import wait_for_known_subscribers
@@ -70,10 +68,6 @@ class LockstepHoverEnv(gym.Env):
         self.answer_timeout_s = max(5.0, 3 * step_timeout_s)
         self.sim_cfg = sim or SimConfig()
         self.task = HoverTask(task or HoverTaskConfig(), self.sim_cfg)
-        self.reward_cfg = dataclasses.replace(
-            reward or RewardConfig(mode='env'),
-            target_position_m=list(self.task.cfg.target_position_m),
-            dt_s=self.sim_cfg.ctrl_dt_s)
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space
         self.step_timeout_s = step_timeout_s
@@ -87,14 +81,7 @@ class LockstepHoverEnv(gym.Env):
         self.node = Node('learner', context=context, **ns)
         self.executor = EventsExecutor(context=context)
         self.executor.add_node(self.node)
-        sim_params = {f.name: getattr(self.sim_cfg, f.name)
-                      for f in dataclasses.fields(SimConfig)}
-        sim_params['wait_for_disturbance'] = bool(disturbance)
-        params = {'simulator': sim_params, 'reward': dataclasses.asdict(self.reward_cfg)}
-        if disturbance:
-            params['disturbance'] = dict(flatten_parameters(disturbance),
-                                         ctrl_freq_hz=self.sim_cfg.ctrl_freq_hz,
-                                         pyb_freq_hz=self.sim_cfg.pyb_freq_hz)
+        params = node_set_parameters(self.task.cfg, self.sim_cfg, reward, disturbance)
         self.peers = Peers(self.node, params, mode, self.executor, log_dir)
         self._continue_graph = False
         self._episode_start_ns: int | None = None
@@ -400,16 +387,21 @@ class LockstepVecEnv(DummyVecEnv):
                 copy.deepcopy(self.buf_infos))
 
 
+def env_namespaces(cfg: TrainConfig) -> list[str]:
+    """The namespaces of a graph run's node sets: ``cfg.namespaces``, or env_namespace(i)."""
+    return cfg.namespaces or [env_namespace(i) for i in range(cfg.n_envs)]
+
+
 def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> LockstepVecEnv:
     """The training envs of a graph run (quad_rl.training.VecEnvFactory): ``cfg.n_envs``
-    LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of
-    ``env_namespace(i)``, started per ``cfg.graph``."""
+    LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of the i-th
+    of env_namespaces(cfg), started per ``cfg.graph``."""
     task, sim, reward = cfg.configs()
 
-    def make(index: int):
+    def make(namespace: str):
         return lambda: LockstepHoverEnv(
-            task, sim, reward, mode=cfg.graph, namespace=env_namespace(index),
+            task, sim, reward, mode=cfg.graph, namespace=namespace,
             log_dir=log_dir, disturbance=cfg.disturbance or None,
             on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
             step_timeout_s=cfg.step_timeout_s)
-    return LockstepVecEnv([make(i) for i in range(cfg.n_envs)])
+    return LockstepVecEnv([make(ns) for ns in env_namespaces(cfg)])

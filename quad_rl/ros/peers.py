@@ -6,6 +6,7 @@ restarted when the env's ``on_node_loss`` asks for it."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import signal
 import time
@@ -17,14 +18,43 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
+from quad_rl.disturbance_params import flatten_parameters
+from quad_rl.hosts import configured_peers
+from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.physics import SimConfig
 from quad_rl.processes import NodeLost, node_processes, ros_environment, start_node_process
 from quad_rl.ros.graph import node_executable, params_args
+from quad_rl.reward import RewardConfig
 from quad_rl.ros.nodes.disturbance import DisturbanceNode
 from quad_rl.ros.nodes.reward import RewardNode
 from quad_rl.ros.nodes.simulator import SimulatorNode
 
 GRAPH_MODES = ('composed', 'processes', 'external')
 PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': DisturbanceNode}
+
+
+def node_set_parameters(task: HoverTaskConfig, sim: SimConfig, reward: RewardConfig | None,
+                        disturbance: dict | None) -> dict[str, dict]:
+    """The parameters of one env's node set (simulator, reward, and disturbance when
+    ``disturbance`` holds its parameters), by node name: what the env gives the nodes it
+    starts, and what ``quad-rl serve`` gives those it starts for a learner elsewhere."""
+    sim_params = {f.name: getattr(sim, f.name) for f in dataclasses.fields(SimConfig)}
+    sim_params['wait_for_disturbance'] = bool(disturbance)
+    reward = dataclasses.replace(reward or RewardConfig(mode='env'),
+                                 target_position_m=list(task.target_position_m),
+                                 dt_s=sim.ctrl_dt_s)
+    params = {'simulator': sim_params, 'reward': dataclasses.asdict(reward)}
+    if disturbance:
+        params['disturbance'] = dict(flatten_parameters(disturbance),
+                                     ctrl_freq_hz=sim.ctrl_freq_hz, pyb_freq_hz=sim.pyb_freq_hz)
+    return params
+
+
+def node_set_commands(params: dict[str, dict], namespace: str | None) -> dict[str, list[str]]:
+    """The command lines of a node set's processes (the installed executables), by name."""
+    return {name: [str(node_executable(name))] + params_args(overrides=values,
+                                                             namespace=namespace)
+            for name, values in params.items()}
 
 
 class Peers:
@@ -50,9 +80,7 @@ class Peers:
                 self._nodes.append(peer)
                 executor.add_node(peer)
         elif mode == 'processes':
-            self.commands = {name: [str(node_executable(name))] + params_args(
-                overrides=values, namespace=ns.get('namespace'))
-                for name, values in params.items()}
+            self.commands = node_set_commands(params, ns.get('namespace'))
             self._env = ros_environment(int(node.context.get_domain_id()))
             self._log_dir = log_dir
             self._procs = self._stack.enter_context(node_processes(
@@ -154,3 +182,38 @@ class Peers:
             peer.destroy_node()
         self._nodes = []
         self._stack.close()
+
+
+def serve(params: dict[str, dict], namespaces: list[str], log_dir: Path, stop: Callable,
+          restart: bool = True, say: Callable = print) -> int:
+    """``quad-rl serve``: start the node set of each namespace (its processes' logs in
+    ``log_dir/<namespace>/``) for a learner that runs elsewhere (graph external), and keep
+    them running until ``stop()``: a node that exits is started again (same command) unless
+    ``restart`` is false; one that exits with status 2 (a bad parameter) ends the serve.
+    Returns the exit status (0 when stopped)."""
+    env = ros_environment()
+    commands = {f'{ns.rstrip("/")}/{name}': (cmd, log_dir / ns.strip('/'))
+                for ns in namespaces for name, cmd in node_set_commands(params, ns).items()}
+    with node_processes([], env) as procs:  # stops whatever the list holds on exit
+        running = {}
+        for fqn, (cmd, logs) in commands.items():
+            running[fqn] = start_node_process(cmd, env, logs)
+            procs.append(running[fqn])
+        peers = configured_peers()
+        crossing = f'peers {" ".join(peers)}' if peers else env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        say(f'serving {", ".join(namespaces)} ({len(running)} node processes) on '
+            f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} ({crossing}); logs in {log_dir}')
+        while not stop():
+            for fqn, proc in running.items():
+                status = proc.poll()
+                if status is None:
+                    continue
+                if status == 2 or not restart:
+                    say(f'{fqn} exited (status {status}): stopping (see {commands[fqn][1]})')
+                    return 2 if status == 2 else 3
+                say(f'{fqn} exited (status {status}): starting it again')
+                running[fqn] = start_node_process(commands[fqn][0], env, commands[fqn][1],
+                                                  append=True)
+                procs.append(running[fqn])
+            time.sleep(0.2)
+    return 0
