@@ -7,6 +7,7 @@ import uuid
 
 import pytest
 
+from namespace_hosts import namespace_hosts
 from quad_rl.processes import ros_environment
 from ros_domains import lease_domain
 
@@ -50,3 +51,12 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture
+def hosts():
+    """Three hosts on a bridge (network namespaces, test/namespace_hosts.py): skipped with a
+    one-line reason where the kernel refuses them; deleted, with whatever runs in them, when
+    the test ends, failed or not."""
+    with namespace_hosts(3) as made:
+        yield made
