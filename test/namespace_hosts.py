@@ -69,7 +69,8 @@ def namespace_hosts(n: int = 3):
     prefix = f'q{uuid.uuid4().hex[:6]}'
     made = subprocess.run([str(SCRIPT), 'up', prefix, str(n)], capture_output=True, text=True)
     if made.returncode != 0:
-        pytest.skip(f'namespace hosts refused here: {(made.stderr.strip() or "?").splitlines()[0]}')
+        why = (made.stderr.strip() or f'status {made.returncode}').splitlines()[0]
+        pytest.skip(f'namespace hosts refused here: {why}')
     hosts = None
     try:
         hosts = Hosts(prefix, n)
