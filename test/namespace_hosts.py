@@ -50,22 +50,19 @@ class Hosts:
                     os.kill(pid, signal.SIGKILL)
 
 
-def refusal() -> str | None:
-    """Why namespace hosts cannot be made here (one line), or None."""
+def skip_unless_possible() -> None:
+    """pytest.skip, with the one-line reason, where namespace hosts cannot be made."""
     if shutil.which('ip') is None:
-        return 'no ip command (apt-get install iproute2)'
+        pytest.skip('namespace hosts: no ip command (apt-get install iproute2)')
     if os.geteuid() != 0:
-        return 'network namespaces need root'
-    return None
+        pytest.skip('namespace hosts: network namespaces need root')
 
 
 @contextlib.contextmanager
 def namespace_hosts(n: int = 3):
     """``n`` hosts (a :class:`Hosts`); pytest.skip with the reason where the kernel or the
     tools refuse them."""
-    reason = refusal()
-    if reason:
-        pytest.skip(f'namespace hosts: {reason}')
+    skip_unless_possible()
     prefix = f'q{uuid.uuid4().hex[:6]}'
     made = subprocess.run([str(SCRIPT), 'up', prefix, str(n)], capture_output=True, text=True)
     if made.returncode != 0:

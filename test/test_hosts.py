@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from namespace_hosts import namespace_hosts
+from namespace_hosts import namespace_hosts, skip_unless_possible
 from quad_rl.cli import main
 from quad_rl.config import ConfigError
 from quad_rl.processes import ros_environment
@@ -32,7 +32,7 @@ eval_seeds: [10000, 10001]
 on_node_loss: {on_node_loss}
 node_wait_s: 20.0
 task: {{episode_s: 2.0, action_scale: 0.15, action_history_steps: 0}}
-reward: {{mode: env, k_exponent: 0.5}}
+reward: {{mode: env, k_exponent: 0.3}}  # not the shipped one: serve must use this file
 hyperparameters: {{n_steps: 128, batch_size: 64}}
 """
 
@@ -72,6 +72,7 @@ def root_links() -> list[str]:
 
 
 def test_the_hosts_reach_each_other_over_the_bridge_and_leave_this_machine_untouched():
+    skip_unless_possible()
     before = root_links()
     with namespace_hosts(3) as hosts:
         assert root_links() == before  # nothing of the bridge is in this machine's network
