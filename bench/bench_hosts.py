@@ -1,6 +1,7 @@
 """Benchmark: env steps/s of 2 node sets (simulator + reward) on one host against split across
 2 hosts, the learner on a third (network namespaces on a bridge, tools/hosts.sh; needs root),
-and with delay added to every packet between hosts (tc netem, where the kernel has it).
+and with delay added to every packet between hosts (tc netem; where the kernel has no netem,
+bench/delay_relay.py, with a 0 ms row to compare against).
 Interleaved rounds, medians, with the load average; a reference row runs the same 2 envs as
 ``--graph processes`` on this machine's own localhost.
 
@@ -12,6 +13,7 @@ are reset, so resets (two service round trips) weigh in, as in bench/bench_train
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import subprocess
@@ -52,11 +54,34 @@ class Bench:
     def down(self) -> None:
         self._hosts('down')
 
-    def delay(self, ms: float) -> str | None:
-        """Add ``ms`` to every packet each host sends; the reason (one line) if refused."""
-        proc = subprocess.run([str(HOSTS), 'delay', self.prefix, f'{ms:g}'],
-                              capture_output=True, text=True)
+    def netem_refusal(self) -> str | None:
+        """Why tc netem cannot add delay here (one line), or None."""
+        proc = subprocess.run([str(HOSTS), 'delay', self.prefix, '0.2'], capture_output=True,
+                              text=True)
+        subprocess.run([str(HOSTS), 'delay', self.prefix, '0'], capture_output=True)
         return None if proc.returncode == 0 else (proc.stderr.strip() or '?').splitlines()[-1]
+
+    @contextlib.contextmanager
+    def delayed(self, ms: float, relay: bool):
+        """Every packet a host sends ``ms`` late, by netem or by bench/delay_relay.py; yields
+        a list that then holds the relay's account of how late it sent the frames."""
+        account = []
+        if not relay:
+            self._hosts('delay', f'{ms:g}')
+            try:
+                yield account
+            finally:
+                self._hosts('delay', '0')
+            return
+        proc = subprocess.Popen(['ip', 'netns', 'exec', f'{self.prefix}sw', sys.executable,
+                                 str(ROOT / 'bench' / 'delay_relay.py'), f'{ms:g}', '3'],
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == 'ready'
+        try:
+            yield account
+        finally:
+            proc.send_signal(signal.SIGINT)
+            account.append(proc.communicate(timeout=15)[0].strip())
 
     def _in(self, i: int, cmd: list[str]) -> list[str]:
         return ['ip', 'netns', 'exec', f'{self.prefix}{i}'] + cmd
@@ -100,38 +125,45 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         bench = Bench(args.steps, Path(tmp))
         one, split = {0: ['/quad_0', '/quad_1']}, {0: ['/quad_0'], 1: ['/quad_1']}
-        cases = [('localhost, graph processes (reference)', None, None),
-                 ('both node sets on one host', one, 0.0),
-                 ('split across 2 hosts', split, 0.0)]
-        cases += [(f'split across 2 hosts, +{ms:g} ms each way', split, ms) for ms in args.delays]
-        rates = {name: [] for name, _, _ in cases}
-        refused = {}
         bench.up()
-        load_before = os.getloadavg()
         try:
+            refusal = bench.netem_refusal()
+            how = 'tc netem' if refusal is None else 'user-space relay'
+            delays = args.delays if refusal is None else [0.0] + args.delays
+            cases = [('localhost, graph processes (reference)', None, None),
+                     ('both node sets on one host', one, None),
+                     ('split across 2 hosts', split, None)]
+            cases += [(f'split across 2 hosts, +{ms:g} ms each way ({how})', split, ms)
+                      for ms in delays]
+            rates = {name: [] for name, _, _ in cases}
+            accounts = {name: [] for name, _, _ in cases}
+            load_before = os.getloadavg()
             for _ in range(args.rounds):
                 for name, layout, ms in cases:
                     if layout is None:
                         rates[name].append(reference_rate(args.steps))
                         continue
-                    refused[name] = bench.delay(ms)
-                    if refused[name] is None:
+                    with (bench.delayed(ms, refusal is not None) if ms is not None
+                          else contextlib.nullcontext([])) as account:
                         rates[name].append(bench.rate(layout))
+                    accounts[name] += account
+            load_after = os.getloadavg()
         finally:
             bench.down()
-        load_after = os.getloadavg()
+    if refusal is not None:
+        print(f'tc netem refused ({refusal}): delay added by bench/delay_relay.py')
     print(f'load average {load_before[0]:.2f} before, {load_after[0]:.2f} after; '
           f'{args.rounds} interleaved rounds of {args.steps} env steps, 2 envs, medians')
     print('| case | env steps/s | min-max | vs one host |')
     print('|---|---:|---:|---:|')
     reference = np.median(rates['both node sets on one host'])
     for name, _, _ in cases:
-        if not rates[name]:
-            print(f'| {name} | not measured: {refused[name]} | | |')
-            continue
         r = np.median(rates[name])
         print(f'| {name} | {r:.0f} | {min(rates[name]):.0f}-{max(rates[name]):.0f} | '
               f'{r / reference:.2f} |')
+    for name, _, _ in cases:
+        for line in accounts[name]:
+            print(f'{name}: {line}')
 
 
 if __name__ == '__main__':
