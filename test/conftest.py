@@ -17,6 +17,7 @@ def ros_env(monkeypatch):
     """A ROS_DOMAIN_ID of this test's own (lease_domain) with LOCALHOST discovery, set in this
     process (for rclpy contexts created by the test) and returned for child processes."""
     lease = lease_domain()
+    monkeypatch.delenv('QUAD_RL_PEERS', raising=False)  # a shell's: the tests stay local
     for key, value in ros_environment(domain_id=lease.domain).items():
         monkeypatch.setenv(key, value)
     yield dict(os.environ)

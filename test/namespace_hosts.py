@@ -37,6 +37,11 @@ class Hosts:
         """Take host i's link to the bridge 'down' or 'up'."""
         self._script('link', str(i), state)
 
+    def without_multicast(self) -> None:
+        """No multicast between the hosts (as on many real networks): DDS discovery then
+        needs the unicast peers of the hosts profile."""
+        self._script('multicast', 'off', str(self.n))
+
     def pids(self, i: int) -> list[int]:
         """The processes running on host i."""
         out = subprocess.run(['ip', 'netns', 'pids', self.names[i]], capture_output=True,

@@ -175,6 +175,7 @@ def test_ppo_over_node_sets_on_two_hosts_learns_what_it_learns_in_process(hosts,
     from quad_rl.train_config import load_train_config
     from quad_rl.training import train
     config = recipe(tmp_path / 'recipe.yaml', steps=2048)
+    hosts.without_multicast()  # the peers' addresses alone connect them
     servers = [serve(hosts, 0, ['/quad_0'], config, tmp_path, ros_env),
                serve(hosts, 1, ['/quad_1'], config, tmp_path, ros_env)]
     learner = subprocess.Popen(hosts.command(2, [

@@ -23,7 +23,7 @@ from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
 from ros_domains import lease_domain  # noqa: E402
 
 ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
-                 'FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_IMPLEMENTATION')
+                 'FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_IMPLEMENTATION', 'QUAD_RL_PEERS')
 
 
 def environ_of(pid: int) -> dict[str, str]:

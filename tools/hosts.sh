@@ -8,6 +8,7 @@
 #   tools/hosts.sh down PREFIX [N]   delete them (what exists of them; never fails)
 #   tools/hosts.sh addr PREFIX I     print host I's address
 #   tools/hosts.sh link PREFIX I up|down     take host I's link to the bridge down or up
+#   tools/hosts.sh multicast PREFIX on|off [N]   let the bridge carry multicast or not
 #   tools/hosts.sh delay PREFIX MS [N]  add MS ms of delay to every packet a host sends on
 #                                       eth0 (tc netem; MS=0 removes it)
 #
@@ -15,7 +16,7 @@
 # Run a command on host I with: ip netns exec PREFIX<I> COMMAND. PREFIX: 1-8 letters/digits.
 set -euo pipefail
 
-usage() { echo "usage: $0 up|down PREFIX [N] | addr PREFIX I | link PREFIX I up|down | delay PREFIX MS [N]" >&2; exit 2; }
+usage() { echo "usage: $0 up|down PREFIX [N] | addr PREFIX I | link PREFIX I up|down | multicast PREFIX on|off [N] | delay PREFIX MS [N]" >&2; exit 2; }
 [ $# -ge 2 ] || usage
 action=$1 prefix=$2
 [[ $prefix =~ ^[A-Za-z0-9]{1,8}$ ]] || { echo "$0: PREFIX=$prefix is invalid: expected 1-8 letters or digits" >&2; exit 2; }
@@ -23,6 +24,7 @@ case $action in
   up|down) n=${3:-3} ;;
   addr|link) n=3 i=${3:-} ;;
   delay) ms=${3:-} n=${4:-3} ;;
+  multicast) flood=${3:-} n=${4:-3}; [[ $flood =~ ^(on|off)$ ]] || usage ;;
   *) usage ;;
 esac
 [[ $n =~ ^[0-9]+$ ]] && [ "$n" -ge 1 ] && [ "$n" -le 200 ] || { echo "$0: N=$n is invalid: expected an integer in 1..200" >&2; exit 2; }
@@ -72,6 +74,13 @@ link() {
   esac
 }
 
+multicast() {
+  # The bridge floods multicast to the ports that allow it (no IGMP querier: no snooping).
+  for ((i = 0; i < n; i++)); do
+    ip -n "$sw" link set dev "p$i" type bridge_slave mcast_flood "$flood"
+  done
+}
+
 delay() {
   for ((i = 0; i < n; i++)); do
     ip netns exec "$prefix$i" tc qdisc del dev eth0 root 2>/dev/null || true
@@ -87,5 +96,6 @@ case $action in
   addr) addr "$i" ;;
   link) link "$i" "${4:-}" ;;
   delay) delay ;;
+  multicast) multicast ;;
   *) usage ;;
 esac
