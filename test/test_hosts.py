@@ -45,11 +45,12 @@ def recipe(path: Path, steps: int, on_node_loss: str = 'stop') -> Path:
 # -- the hosts ------------------------------------------------------------------------------
 
 def udp_listener(hosts, i: int, port: int, timeout_s: float = 5.0) -> subprocess.Popen:
-    """On host i: print the source address of the first datagram to ``port`` (it waits
-    ``timeout_s`` at most)."""
-    code = ('import socket; s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); '
-            f's.bind(("0.0.0.0", {port})); s.settimeout({timeout_s}); print("ready", flush=True); '
-            'data, src = s.recvfrom(64); print(src[0], data.decode())')
+    """On host i: print the source address of the first datagram to ``port`` (nothing if
+    none comes within ``timeout_s``)."""
+    code = ('import socket\ns = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n'
+            f's.bind(("0.0.0.0", {port}))\ns.settimeout({timeout_s})\nprint("ready", flush=True)\n'
+            'try:\n    data, src = s.recvfrom(64)\n    print(src[0], data.decode())\n'
+            'except TimeoutError:\n    pass\n')
     proc = subprocess.Popen(hosts.command(i, [sys.executable, '-c', code]),
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == 'ready'
