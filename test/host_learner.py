@@ -2,7 +2,8 @@
 on_node_loss wait) over the node set of /quad_0 on another host. It steps 10 times, says
 ``stepping`` and waits for a line on stdin (the test takes the link down meanwhile), steps
 until the episode ends, resets (which waits for the node set to answer again) and steps 20
-more; then it prints what it saw as one JSON line."""
+more; then it prints what it saw as one JSON line, the observations and rewards of those 20
+steps too."""
 
 import json
 import sys
@@ -15,9 +16,13 @@ from quad_rl.processes import apply_ros_environment
 from quad_rl.ros.lockstep_env import LockstepHoverEnv
 
 
-def steps_until_done(env, rng, limit: int):
+def steps_until_done(env, rng, limit: int, record: list | None = None) -> dict:
+    """Step with small random actions until the episode ends or ``limit`` steps; each step's
+    observation and reward go to ``record`` when given."""
     for k in range(1, limit + 1):
-        _, _, terminated, truncated, info = env.step(rng.uniform(-0.05, 0.05, 4))
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-0.05, 0.05, 4))
+        if record is not None:
+            record.append([obs.tolist(), float(reward)])
         if terminated or truncated:
             break
     return {'steps': k, 'truncated': truncated, 'cut_short': info.get('cut_short')}
@@ -36,8 +41,10 @@ def main() -> None:
         start = time.time()
         lost = steps_until_done(env, rng, 30)
         lost['named_s'] = time.time() - start
-        env.reset()
-        back = steps_until_done(env, rng, 20)
+        obs, _ = env.reset()
+        record = [[obs.tolist(), None]]
+        back = steps_until_done(env, rng, 20, record)
+        back['record'] = record
     finally:
         env.close()
     print(json.dumps({'lost': lost, 'back': back}), flush=True)

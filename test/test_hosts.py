@@ -14,6 +14,7 @@ import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from namespace_hosts import namespace_hosts, skip_unless_possible
@@ -211,6 +212,24 @@ def test_ppo_over_node_sets_on_two_hosts_learns_what_it_learns_in_process(hosts,
     assert hosts.pids(0) == hosts.pids(1) == []
 
 
+def twin_after_a_cut_short_episode() -> list:
+    """What host_learner.py sees after the link comes back, from the in-process env: the
+    same seed, actions and episode starts, the recipe's reward."""
+    from host_learner import steps_until_done
+    from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+    from quad_rl.reward import RewardConfig
+    reward = RewardConfig(mode='env', k_exponent=0.3)  # the recipe's
+    twin = HoverEnv(HoverTaskConfig(episode_s=2.0), reward=reward)
+    rng = np.random.default_rng(0)
+    twin.reset(seed=1)
+    steps_until_done(twin, rng, 10)
+    twin.step(rng.uniform(-0.05, 0.05, 4))  # the step that was cut short
+    obs, _ = twin.reset()
+    record = [[obs.tolist(), None]]
+    steps_until_done(twin, rng, 20, record)
+    return record
+
+
 @pytest.mark.slow
 def test_a_hosts_link_going_down_is_named_within_2s_and_the_env_goes_on_once_it_is_back(
         hosts, ros_env, tmp_path, capfd):
@@ -238,9 +257,12 @@ def test_a_hosts_link_going_down_is_named_within_2s_and_the_env_goes_on_once_it_
     # [ERROR] [<wall time s>] [quad_0.learner]: ... (the node's log line)
     named = float(re.search(r'\[(\d+\.\d+)\]', quiet[0]).group(1))
     assert 0 < named - down < 2.0, quiet[0]
-    # Back: a fresh episode runs its 20 steps in lockstep.
+    # Back: a fresh episode runs its 20 steps in lockstep, exactly as in process (nothing
+    # held up while the link was down leaks into it).
+    record = seen['back'].pop('record')
     assert 'answers again' in err and seen['back'] == {
         'steps': 20, 'truncated': False, 'cut_short': None}
+    assert record == twin_after_a_cut_short_episode()
     server.send_signal(signal.SIGINT)
     assert server.wait(timeout=15) == 0
     with capfd.disabled():
