@@ -3,9 +3,11 @@ every shipped study end to end at its tiny budget over the graph."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -154,14 +156,33 @@ def test_each_study_runs_end_to_end_at_its_tiny_budget(ros_env, name, rows, tmp_
             assert condition['mean_rotor_rpm'] > 0
 
 
+# Small studies for the backends, over the composed graph at 256 steps a run: levels of the
+# learning rate, each with `seeds` seeds.
+def _small_study(levels: int, seeds: int) -> dict:
+    return {'name': 'small', 'base': 'train_hover.yaml',
+            'axes': {'lr': [{'name': f'lr{i}', 'train': {'hyperparameters': {
+                'learning_rate': 1.0e-4 * (i + 1)}}} for i in range(levels)]},
+            'evaluations': {'none': {}},
+            'budgets': {'tiny': {'steps': 256, 'seeds': seeds, 'eval_episodes': 1,
+                                 'train': {'n_envs': 1}}},
+            'default_budget': 'tiny'}
+
+
+def _job_processes(tmp_path) -> list[str]:
+    return [p for p in os.popen('ps -eo args').read().splitlines()
+            if '--job' in p and str(tmp_path) in p]
+
+
 @pytest.mark.slow
-def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, tmp_path):
-    args = ['fig5_6_learning_rates', '--budget', 'tiny', '--jobs', '1', '--out', str(tmp_path)]
-    runs = tmp_path / 'fig5_6_learning_rates' / 'tiny' / 'runs'
+@pytest.mark.parametrize('backend', ['local', 'ray'])
+def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, backend, tmp_path):
+    args = [str(_write(tmp_path, _small_study(3, 1))), '--jobs', '1', '--backend', backend,
+            '--out', str(tmp_path)]
+    runs = tmp_path / 'small' / 'tiny' / 'runs'
     proc = _experiment(args, env=ros_env)
     try:
-        wait_for(lambda: len(list(runs.glob('*/*/result.json'))) >= 2
-                 or proc.poll() is not None, 300, 'two runs did not finish')
+        wait_for(lambda: len(list(runs.glob('*/*/result.json'))) >= 1
+                 or proc.poll() is not None, 300, 'no run finished')
     except AssertionError:
         proc.kill()  # its runs die with it
         raise
@@ -170,20 +191,74 @@ def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, tmp_p
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out[-3000:]
     finished = {p: p.stat().st_mtime_ns for p in runs.glob('*/*/result.json')}
-    assert 2 <= len(finished) < 6, out[-3000:]
+    assert 1 <= len(finished) < 3, out[-3000:]
     assert 'run the same command again' in out
-    # nothing of the interrupted runs is left running
-    assert not [p for p in os.popen('ps -eo args').read().splitlines()
-                if '--job' in p and str(tmp_path) in p]
+    assert not _job_processes(tmp_path)  # nothing of the interrupted runs is left running
 
     proc = _experiment(args, env=ros_env)
     out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, out[-3000:]
-    assert f'({len(finished)} already finished), {6 - len(finished)} to run' in out
-    assert out.count('  finished ') == 6 - len(finished)
+    assert f'({len(finished)} already finished), {3 - len(finished)} to run' in out
+    assert out.count('  finished ') == 3 - len(finished)
     assert {p: p.stat().st_mtime_ns for p in finished} == finished  # not redone
-    assert len(list(runs.glob('*/*/result.json'))) == 6
-    _check_outputs(tmp_path / 'fig5_6_learning_rates' / 'tiny', 6)
+    assert len(list(runs.glob('*/*/result.json'))) == 3
+    _check_outputs(tmp_path / 'small' / 'tiny', 3)
+
+
+@pytest.fixture
+def ray_cluster(ros_env):
+    """A Ray cluster of two nodes of one CPU each on this host (a head and a worker, each its
+    own raylet), with token authentication; yields its address."""
+    env = dict(ros_env, RAY_AUTH_MODE='token', RAY_USAGE_STATS_ENABLED='0')
+    ray = str(Path(sys.executable).parent / 'ray')
+    port = 46000 + int(ros_env['ROS_DOMAIN_ID'])  # the domain is leased: no other test has it
+    nodes = []
+
+    def start(*args):
+        log = tempfile.TemporaryFile('w+')
+        nodes.append((subprocess.Popen([ray, 'start', '--block', '--num-cpus', '1',
+                                        '--disable-usage-stats', *args], env=env, stdout=log,
+                                       stderr=subprocess.STDOUT, start_new_session=True), log))
+
+        def started():
+            log.seek(0)
+            return 'Ray runtime started' in log.read() or nodes[-1][0].poll() is not None
+        wait_for(started, 60, f'ray start {args} did not start')
+        log.seek(0)
+        return log.read()
+
+    try:
+        text = start('--head', '--port', str(port), '--include-dashboard', 'false')
+        address = re.search(r"ray start --address='([^']+)'", text).group(1)
+        start('--address', address)
+        yield address, env
+    finally:  # the nodes' processes are in their process groups: they go with them
+        for proc, log in nodes:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            log.close()
+
+
+@pytest.mark.slow
+def test_a_study_on_a_ray_cluster_gives_the_results_of_the_local_backend(
+        ray_cluster, ros_env, tmp_path):
+    address, env = ray_cluster
+    study = str(_write(tmp_path, _small_study(2, 1)))
+    proc = _experiment([study, '--jobs', '2', '--out', str(tmp_path / 'local')], env=ros_env)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out[-3000:]
+    proc = _experiment([study, '--backend', 'ray', '--address', address, '--out',
+                        str(tmp_path / 'ray')], env=env)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out[-3000:]
+    assert f'2 at a time on the Ray cluster at {address} (2 node(s)' in out
+    local, ray = ((tmp_path / side / 'small' / 'tiny' / 'results.csv').read_text()
+                  for side in ('local', 'ray'))
+    assert ray == local
+    # both nodes ran runs (one CPU each, two runs in flight)
+    nodes = {re.search(r'ray node (\w+)', log.read_text()).group(1)
+             for log in (tmp_path / 'ray').glob('small/tiny/runs/*/*/job.log')}
+    assert len(nodes) == 2, nodes
 
 
 def test_a_changed_config_does_not_reuse_old_runs(ros_env, tmp_path):

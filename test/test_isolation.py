@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip('rclpy')
 
 from quad_rl.paths import share_dir  # noqa: E402
-from quad_rl.experiments.runner import RUN_DOMAINS  # noqa: E402
+from quad_rl.experiments.jobs import RUN_DOMAINS  # noqa: E402
 from quad_rl.processes import (RANDOM_DOMAINS, DomainLease, apply_ros_environment,  # noqa: E402
                                node_processes, ros_environment)
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402

@@ -4,7 +4,6 @@ in the child process the runner starts."""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -23,8 +22,15 @@ def main(argv=None, vec_env_factory=None) -> int:
                         'config/experiments/ (e.g. fig5_6_learning_rates)')
     parser.add_argument('--budget', help='a budget named in the config (default: its '
                         'default_budget, a reduced one)')
-    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
-                        help='runs at a time (default: the core count)')
+    parser.add_argument('--jobs', type=int,
+                        help='runs at a time (default: the core count; with --backend ray, '
+                        "the cluster's CPUs)")
+    parser.add_argument('--backend', choices=('local', 'ray'), default='local',
+                        help='where the runs go: local, child processes on this host '
+                        '(default); ray, Ray tasks on a local Ray instance or the cluster at '
+                        '--address (the study folder must be at the same path on every node)')
+    parser.add_argument('--address', help='with --backend ray: the Ray cluster to use, '
+                        "e.g. 10.0.0.1:6379 or auto (default: start a local instance)")
     parser.add_argument('--out', default='runs/experiments',
                         help='output root (default: runs/experiments)')
     parser.add_argument('--dry-run', action='store_true',
@@ -37,7 +43,9 @@ def main(argv=None, vec_env_factory=None) -> int:
         if not args.config:
             raise ConfigError('config is missing: expected an experiment YAML or one of '
                               + ', '.join(shipped_names()))
-        require(args.jobs > 0, 'jobs', args.jobs, 'an integer > 0')
+        require(args.jobs is None or args.jobs > 0, 'jobs', args.jobs, 'an integer > 0')
+        require(args.address is None or args.backend == 'ray', 'address', args.address,
+                'only with --backend ray')
         exp = load_experiment(args.config)
         budget = args.budget or exp.default_budget
         if args.dry_run:
@@ -48,7 +56,8 @@ def main(argv=None, vec_env_factory=None) -> int:
             print(f'{len(runs)} runs x {b.steps} steps = {len(runs) * b.steps} training steps, '
                   f'{len(runs) * len(exp.evaluations) * b.eval_episodes} evaluation episodes')
             return 0
-        return run_experiment(exp, budget, Path(args.out), args.jobs)
+        return run_experiment(exp, budget, Path(args.out), args.jobs, backend=args.backend,
+                              address=args.address)
     except ConfigError as exc:
         print(f'quad-rl experiment: error: {exc}', file=sys.stderr)
         return 2

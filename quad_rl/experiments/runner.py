@@ -19,6 +19,8 @@ import numpy as np
 from quad_rl.config import ConfigError, from_mapping
 from quad_rl.evaluation import SERIES
 from quad_rl.experiments.figures import write_figures
+from quad_rl.experiments.jobs import (RUN_DOMAINS, as_mapping, start_job, take_run_domain,
+                                      write_job)
 from quad_rl.experiments.plan import ExperimentConfig, Run, experiment_dir, plan
 from quad_rl.experiments.results import episode_logs, write_results
 from quad_rl.files import write_atomically
@@ -83,20 +85,14 @@ def _save_evaluation(result: dict, run_dir: Path, condition: str) -> None:
 
 # --- the grid (this process) ---------------------------------------------------------------
 
-# ROS domain ids for the runs: the other range ROS documents as safe on Linux, so runs never
-# share a domain with the tests and tools that draw theirs from 1..101. Each run holds a
-# DomainLease on its own, so no two runs on this host share one, whichever experiment they
-# belong to (nor the shell's ROS_DOMAIN_ID): a run waits for a free domain rather than share
-# one.
-RUN_DOMAINS = range(215, 233)
-
-
-def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int,
-                   progress: bool = True) -> int:
-    """Run every unfinished run of the grid, ``jobs`` at a time, each its own process on its
-    own ROS domain; write the results. 0: all finished; 130: interrupted (re-run the same
-    command to finish); 1: a run failed (its job.log says why)."""
-    from quad_rl.processes import DomainLease, die_with_parent, ros_environment
+def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int | None,
+                   progress: bool = True, backend: str = 'local',
+                   address: str | None = None) -> int:
+    """Run every unfinished run of the grid, each its own process on its own ROS domain, then
+    write the results. ``backend`` 'local': ``jobs`` at a time (default: the core count) on
+    this host; 'ray': as Ray tasks on the cluster at ``address`` (a local instance when None),
+    ``jobs`` at a time (default: the cluster's CPUs). 0: all finished; 130: interrupted (run
+    the same command again to finish); 1: a run failed (its job.log says why)."""
     from tqdm import tqdm
 
     runs = plan(exp, budget_name, out)
@@ -107,67 +103,24 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
             raise ConfigError(f'{stored} holds another config than {exp.name} asks for now: '
                               'delete that run folder or use another --out')
     pending = [run for run in runs if not run.done()]
+    if backend == 'ray':
+        from quad_rl.experiments.ray_backend import RayPool
+        pool = RayPool(address, jobs)
+    else:
+        pool = LocalPool(jobs or os.cpu_count() or 1)
     print(f'{exp.name} [{budget_name}]: {len(runs)} runs ({len(runs) - len(pending)} already '
-          f'finished), {len(pending)} to run, {jobs} at a time, '
+          f'finished), {len(pending)} to run, {pool.describe()}, '
           f'{exp.budgets[budget_name].steps} steps each')
-    stopping = []
-
-    def ask_stop(signum, _frame):
-        stopping.append(signum)
-        for proc, _, _ in running:
-            proc.send_signal(signal.SIGINT)
-
-    running: list[tuple[subprocess.Popen, Run, DomainLease]] = []
-    old = {s: signal.signal(s, ask_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    failed, bar = [], tqdm(total=len(pending), unit='run', disable=not (progress and pending))
-    waiting = False  # for a free domain: said once
-    shell_domain = int(os.environ.get('ROS_DOMAIN_ID') or -1)  # never a graph of the user's
+    stopping: list[int] = []
+    old = {s: signal.signal(s, lambda signum, _f: stopping.append(signum))
+           for s in (signal.SIGINT, signal.SIGTERM)}
+    bar = tqdm(total=len(pending), unit='run', disable=not (progress and pending))
+    report = StudyReport(bar)
     try:
-        queue = list(pending)
-        while queue or running:
-            while queue and len(running) < jobs and not stopping:
-                lease = DomainLease.take(d for d in RUN_DOMAINS if d != shell_domain)
-                if lease is None:
-                    if not waiting:
-                        bar.write(f'  every ROS domain {RUN_DOMAINS.start}..'
-                                  f'{RUN_DOMAINS.stop - 1} is taken by a run on this host: '
-                                  'waiting for one')
-                    waiting = True
-                    break
-                waiting = False
-                run = queue.pop(0)
-                run.directory.mkdir(parents=True, exist_ok=True)
-                spec = {'train': _as_mapping(run.cfg), 'evaluations': exp.evaluations}
-                write_atomically(run.directory / 'job.json',
-                                 lambda tmp, s=spec: Path(tmp).write_text(json.dumps(s)))
-                env = dict(os.environ, **ros_environment(lease.domain), PYTHONUNBUFFERED='1')
-                with open(run.directory / 'job.log', 'a') as log:
-                    proc = subprocess.Popen(
-                        [sys.executable, '-m', 'quad_rl.cli', 'experiment', '--job',
-                         str(run.directory)], stdout=log, stderr=subprocess.STDOUT, env=env,
-                        start_new_session=True, preexec_fn=die_with_parent)
-                running.append((proc, run, lease))
-            time.sleep(0.2)
-            for entry in [e for e in running if e[0].poll() is not None]:
-                running.remove(entry)
-                proc, run, lease = entry
-                lease.release()
-                if proc.returncode == 0:
-                    bar.update(1)
-                    bar.write(f'  finished {run.variant_name} seed {run.seed}: '
-                              f'{_headline(run)}')
-                elif not stopping:
-                    failed.append(run)
-                    bar.write(f'  FAILED {run.variant_name} seed {run.seed} (exit '
-                              f'{proc.returncode}): see {run.directory / "job.log"}')
-            if stopping:
-                queue.clear()
+        failed = pool.run(pending, exp.evaluations, report, stopping)
     finally:
         bar.close()
-        for proc, _, lease in running:
-            proc.kill()
-            proc.wait()
-            lease.release()
+        pool.close()
         for s, handler in old.items():
             signal.signal(s, handler)
     finished = [run for run in runs if run.done()]
@@ -183,21 +136,91 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
     return 1 if failed else 0
 
 
+class StudyReport:
+    """The study's progress bar: runs done of all, the training steps/s of the study (steps
+    of the runs finished since it started, over the wall-clock time), a line per run."""
+
+    def __init__(self, bar):
+        self.bar, self.started, self.steps = bar, time.monotonic(), 0
+
+    def write(self, line: str) -> None:
+        self.bar.write(line)
+
+    def finished(self, run: Run) -> None:
+        result = json.loads((run.directory / 'result.json').read_text())
+        self.steps += result['train_steps']
+        self.bar.update(1)
+        self.bar.set_postfix_str(
+            f'{self.steps / max(time.monotonic() - self.started, 1e-9):.0f} steps/s')
+        self.bar.write(f'  finished {run.variant_name} seed {run.seed}: {_headline(result)}')
+
+    def failed(self, run: Run, why: str) -> None:
+        self.bar.write(f'  FAILED {run.variant_name} seed {run.seed} ({why}): see '
+                       f'{run.directory / "job.log"}')
+
+
+class LocalPool:
+    """Runs on this host, ``jobs`` child processes at a time, each holding a domain lease."""
+
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self.running: list[tuple[subprocess.Popen, Run, object]] = []
+
+    def describe(self) -> str:
+        return f'{self.jobs} at a time'
+
+    def run(self, pending: list[Run], evaluations: dict, report: StudyReport,
+            stopping: list) -> list[Run]:
+        failed, queue, waiting, asked = [], list(pending), False, False
+        while queue or self.running:
+            if stopping and not asked:  # Ctrl-C / SIGTERM: each run stops at a checkpoint
+                asked = True
+                queue.clear()
+                for proc, _, _ in self.running:
+                    proc.send_signal(signal.SIGINT)
+            while queue and len(self.running) < self.jobs:
+                lease = take_run_domain()
+                if lease is None:
+                    if not waiting:  # for a free domain: said once
+                        report.write(f'  every ROS domain {RUN_DOMAINS.start}..'
+                                     f'{RUN_DOMAINS.stop - 1} is taken by a run on this '
+                                     'host: waiting for one')
+                    waiting = True
+                    break
+                waiting = False
+                run = queue.pop(0)
+                write_job(run, evaluations)
+                self.running.append((start_job(run.directory, lease.domain), run, lease))
+            time.sleep(0.2)
+            for entry in [e for e in self.running if e[0].poll() is not None]:
+                self.running.remove(entry)
+                proc, run, lease = entry
+                lease.release()
+                if proc.returncode == 0:
+                    report.finished(run)
+                elif not stopping:
+                    failed.append(run)
+                    report.failed(run, f'exit {proc.returncode}')
+        return failed
+
+    def close(self) -> None:
+        for proc, _, lease in self.running:
+            proc.kill()
+            proc.wait()
+            lease.release()
+        self.running.clear()
+
+
 def _same_config(stored: dict, cfg: TrainConfig) -> bool:
     """Whether a run folder's stored config is ``cfg`` (fields added since it was written
     count as their defaults)."""
     try:
-        return from_mapping(TrainConfig, stored) == from_mapping(TrainConfig, _as_mapping(cfg))
+        return from_mapping(TrainConfig, stored) == from_mapping(TrainConfig, as_mapping(cfg))
     except ConfigError:
         return False
 
 
-def _as_mapping(cfg: TrainConfig) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
-
-
-def _headline(run: Run) -> str:
-    result = json.loads((run.directory / 'result.json').read_text())
+def _headline(result: dict) -> str:
     return ', '.join(f'{c} {s["mean_distance_last_5s_m"]:.3f} m ({s["crashes"]} crashed)'
                      for c, s in result['conditions'].items()) + \
         f'; {result["train_steps_per_s"]:.0f} steps/s'
