@@ -17,7 +17,7 @@ from scipy import stats
 
 from quad_rl.config import ConfigError
 from quad_rl.experiments.plan import load_experiment, merge, plan
-from quad_rl.experiments.results import mean_ci
+from quad_rl.experiments.results import contrasts, holm, mean_ci, verdict, wilson
 from quad_rl.training import EpisodeLog, read_episode_log
 from waits import wait_for
 
@@ -80,6 +80,65 @@ def test_mean_ci_is_the_student_t_interval():
     assert np.isnan(mean_ci([3.0])[1]) and mean_ci([])[2] == 0
 
 
+def test_the_wilson_interval_is_statsmodels():
+    from statsmodels.stats.proportion import proportion_confint
+    for k, n in [(0, 5), (1, 5), (5, 5), (3, 20), (17, 40), (0, 1)]:
+        assert wilson(k, n) == pytest.approx(proportion_confint(k, n, method='wilson'),
+                                             abs=1e-12)
+    lo, hi = wilson(0, 5)  # never the collapsed 0.00 ± 0.00 of the normal interval
+    assert lo == pytest.approx(0.0, abs=1e-15) and hi > 0.4
+    assert np.isnan(wilson(0, 0)).all()
+
+
+def test_holm_against_a_worked_example():
+    # p sorted: 0.005 (x4 = 0.02), 0.01 (x3 = 0.03), 0.03 (x2 = 0.06), 0.04 (x1 = 0.04, held
+    # at 0.06 by the step-down's monotonicity)
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    from statsmodels.stats.multitest import multipletests
+    p = np.random.default_rng(0).uniform(0, 0.2, 9)
+    assert holm(p) == pytest.approx(multipletests(p, method='holm')[1])
+    out = holm([0.02, float('nan'), 0.5])  # a contrast without a test does not count
+    assert out[0] == pytest.approx(0.04) and np.isnan(out[1]) and out[2] == pytest.approx(0.5)
+
+
+def test_verdicts_read_the_adjusted_p_and_the_direction():
+    assert verdict('less', 0.1, 0.3, 0.01) == 'holds'
+    assert verdict('less', 0.3, 0.1, 0.01) == 'contradicted'
+    assert verdict('greater', 0.3, 0.1, 0.01) == 'holds'
+    assert verdict('less', 0.1, 0.3, 0.05) == 'not shown'
+    assert verdict('less', 0.1, 0.3, float('nan')) == 'not shown'
+
+
+def test_contrasts_are_welch_tests_over_the_finished_seeds(tmp_path):
+    exp = load_experiment(_write(tmp_path, {
+        **GOOD, 'axes': {'reward': [{'name': n, 'train': {'reward': {'mode': m}}}
+                                    for n, m in (('env', 'env'), ('mean', 'mean_pid'))]},
+        'budgets': {'reduced': {'steps': 100, 'seeds': 4, 'eval_episodes': 2}},
+        'contrasts': [{'name': 'mean_closer', 'a': {'reward': 'mean'}, 'b': {'reward': 'env'}},
+                      {'name': 'env_closer', 'a': {'reward': 'env'}, 'b': {'reward': 'mean'}},
+                      {'name': 'rpm', 'a': {'reward': 'mean'}, 'b': {'reward': 'env'},
+                       'metric': 'rotor_rpm'}]}))
+    runs = plan(exp, 'reduced', tmp_path / 'out')
+    distances = {'env': [0.30, 0.35, 0.28, 0.33], 'mean': [0.10, 0.12, 0.09, 0.11]}
+    for run in runs[:-1]:  # the last seed of 'mean' did not finish
+        name = run.variant[0].name
+        run.directory.mkdir(parents=True)
+        summary = {'mean_distance_last_5s_m': distances[name][run.seed], 'crashes': 0,
+                   'crash_rate': 0.0, 'mean_rotor_rpm': 14000.0 + run.seed}
+        (run.directory / 'result.json').write_text(json.dumps(
+            {'train_steps': 100, 'train_wall_s': 1.0, 'train_steps_per_s': 100.0,
+             'conditions': {'none': summary}}))
+    rows = {r['contrast']: r for r in contrasts(exp, runs, {})}
+    t, p = stats.ttest_ind(distances['mean'][:3], distances['env'], equal_var=False)
+    first = rows['mean_closer']
+    assert (first['n_a'], first['n_b']) == (3, 4)
+    assert first['t'] == pytest.approx(t) and first['p'] == pytest.approx(p)
+    # the two distance contrasts share the smallest p: Holm multiplies it by all three
+    assert first['p_holm'] == pytest.approx(3 * p)
+    assert first['verdict'] == 'holds' and rows['env_closer']['verdict'] == 'contradicted'
+    assert rows['rpm']['p'] > 0.05 and rows['rpm']['verdict'] == 'not shown'
+
+
 def _write(tmp_path, data) -> Path:
     path = tmp_path / 'exp.yaml'
     path.write_text(yaml.safe_dump(data))
@@ -101,6 +160,14 @@ GOOD = {'name': 'probe', 'axes': {'reward': [{'name': 'env', 'train': {'reward':
     ({'axes': {'reward': [{'name': 'x', 'train': {'algoo': 'ppo'}}]}}, 'algoo is not'),
     ({'axes': {'reward': [{'name': 'a b'}]}}, "name='a b'"),
     ({'colour': 'red'}, 'colour is not a known parameter'),
+    ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'pid'}}]},
+     "contrasts[0].b.reward='pid' is invalid: expected one of env"),
+    ({'contrasts': [{'name': 'c', 'a': {}, 'b': {'reward': 'env'}}]},
+     'contrasts[0].a={} is invalid: expected a level for each axis (reward)'),
+    ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'env'},
+                     'metric': 'speed'}]}, "metric='speed'"),
+    ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'env'},
+                     'condition': 'gale'}]}, "contrasts[0].condition='gale'"),
 ])
 def test_a_bad_experiment_config_is_one_line_naming_the_field(change, message, tmp_path):
     with pytest.raises(ConfigError) as err:
@@ -134,7 +201,7 @@ def _experiment(args, **kwargs):
 def _check_outputs(directory: Path, rows: int) -> None:
     lines = (directory / 'results.csv').read_text().splitlines()
     assert len(lines) == rows + 1
-    table = (directory / 'results.md').read_text()
+    table = (directory / 'results.md').read_text().split('## Contrasts')[0]
     assert table.count('\n| ') == rows + 1  # header and one line a row
     for figure in ('training.png', 'evaluation.png'):
         assert (directory / figure).read_bytes()[:4] == b'\x89PNG'

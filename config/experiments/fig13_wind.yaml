@@ -22,6 +22,27 @@ evaluations:
   none: {}
   dryden: {models: [dryden]}
   wind: {models: [arma_wind]}
+# The paper's claim (§6.3.3): under each disturbance, each algorithm with the attention
+# reward stays closer to the target than the original algorithm.
+contrasts:
+  - {name: a2c_none, a: {algo: a2c, reward: attention}, b: {algo: a2c, reward: original},
+     condition: none}
+  - {name: a2c_dryden, a: {algo: a2c, reward: attention}, b: {algo: a2c, reward: original},
+     condition: dryden}
+  - {name: a2c_wind, a: {algo: a2c, reward: attention}, b: {algo: a2c, reward: original},
+     condition: wind}
+  - {name: sac_none, a: {algo: sac, reward: attention}, b: {algo: sac, reward: original},
+     condition: none}
+  - {name: sac_dryden, a: {algo: sac, reward: attention}, b: {algo: sac, reward: original},
+     condition: dryden}
+  - {name: sac_wind, a: {algo: sac, reward: attention}, b: {algo: sac, reward: original},
+     condition: wind}
+  - {name: ppo_none, a: {algo: ppo, reward: attention}, b: {algo: ppo, reward: original},
+     condition: none}
+  - {name: ppo_dryden, a: {algo: ppo, reward: attention}, b: {algo: ppo, reward: original},
+     condition: dryden}
+  - {name: ppo_wind, a: {algo: ppo, reward: attention}, b: {algo: ppo, reward: original},
+     condition: wind}
 budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 50000, seeds: 5, eval_episodes: 10}

@@ -15,6 +15,14 @@ axes:
     - {name: pid4, label: PID 4 lenient, train: {reward: {mode: single_pid, single_pid_index: 4}}}
 evaluations:
   none: {}
+# The paper's claim (§6.1): the attention reward trains a policy that hovers closer than
+# each single PID evaluator does (distance over the last 5 s, no disturbance).
+contrasts:
+  - {name: attention_vs_pid0, a: {reward: attention}, b: {reward: pid0}}
+  - {name: attention_vs_pid1, a: {reward: attention}, b: {reward: pid1}}
+  - {name: attention_vs_pid2, a: {reward: attention}, b: {reward: pid2}}
+  - {name: attention_vs_pid3, a: {reward: attention}, b: {reward: pid3}}
+  - {name: attention_vs_pid4, a: {reward: attention}, b: {reward: pid4}}
 budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 50000, seeds: 5, eval_episodes: 10}

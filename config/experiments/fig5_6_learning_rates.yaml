@@ -15,6 +15,15 @@ axes:
     - {name: lr5e-4, label: lr 5e-4, train: {hyperparameters: {learning_rate: 5.0e-4}}}
 evaluations:
   none: {}
+# The paper's claim (§6.2): at each learning rate the attention reward trains a policy
+# that hovers closer than the original reward does.
+contrasts:
+  - {name: attention_vs_original_lr1e-4, a: {reward: attention, lr: lr1e-4},
+     b: {reward: original, lr: lr1e-4}}
+  - {name: attention_vs_original_lr2e-4, a: {reward: attention, lr: lr2e-4},
+     b: {reward: original, lr: lr2e-4}}
+  - {name: attention_vs_original_lr5e-4, a: {reward: attention, lr: lr5e-4},
+     b: {reward: original, lr: lr5e-4}}
 budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 50000, seeds: 5, eval_episodes: 10}

@@ -30,6 +30,33 @@ evaluations:
   square: {models: [square]}
   random_step: {models: [random_step]}
   gaussian: {models: [gaussian]}
+# The paper's claim (§6.3): under each disturbance, each algorithm with the attention
+# reward stays closer to the target than the original algorithm.
+contrasts:
+  - {name: a2c_sine, a: {algo: a2c, variant: attention}, b: {algo: a2c, variant: original},
+     condition: sine}
+  - {name: a2c_square, a: {algo: a2c, variant: attention}, b: {algo: a2c, variant: original},
+     condition: square}
+  - {name: a2c_random_step, a: {algo: a2c, variant: attention}, b: {algo: a2c, variant: original},
+     condition: random_step}
+  - {name: a2c_gaussian, a: {algo: a2c, variant: attention}, b: {algo: a2c, variant: original},
+     condition: gaussian}
+  - {name: sac_sine, a: {algo: sac, variant: attention}, b: {algo: sac, variant: original},
+     condition: sine}
+  - {name: sac_square, a: {algo: sac, variant: attention}, b: {algo: sac, variant: original},
+     condition: square}
+  - {name: sac_random_step, a: {algo: sac, variant: attention}, b: {algo: sac, variant: original},
+     condition: random_step}
+  - {name: sac_gaussian, a: {algo: sac, variant: attention}, b: {algo: sac, variant: original},
+     condition: gaussian}
+  - {name: ppo_sine, a: {algo: ppo, variant: attention}, b: {algo: ppo, variant: original},
+     condition: sine}
+  - {name: ppo_square, a: {algo: ppo, variant: attention}, b: {algo: ppo, variant: original},
+     condition: square}
+  - {name: ppo_random_step, a: {algo: ppo, variant: attention}, b: {algo: ppo, variant: original},
+     condition: random_step}
+  - {name: ppo_gaussian, a: {algo: ppo, variant: attention}, b: {algo: ppo, variant: original},
+     condition: gaussian}
 budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 30000, seeds: 5, eval_episodes: 10}

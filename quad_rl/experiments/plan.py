@@ -50,6 +50,29 @@ class Level:
         self.label = self.label or self.name
 
 
+# The metrics a contrast can compare (per seed; lower is better for each).
+METRICS = ('distance_m', 'crash_rate', 'rotor_rpm', 'train_distance_m')
+
+
+@dataclasses.dataclass
+class Contrast:
+    """A primary contrast of a study: variant ``a`` against variant ``b`` on one metric under
+    one evaluation condition, and the claim it tests."""
+
+    name: str = field('', 'Folder-safe name of the contrast.')
+    a: dict = field({}, 'The first variant: a level name for every axis.')
+    b: dict = field({}, 'The second variant: a level name for every axis.')
+    condition: str = field('none', 'The evaluation condition both are compared under.')
+    metric: str = field('distance_m', 'One of ' + ', '.join(METRICS) + '.')
+    claim: str = field('less', 'less: a is below b on the metric (better); greater: above.')
+
+    def validate(self) -> None:
+        require(bool(self.name) and self.name.replace('_', '').replace('-', '').isalnum(),
+                'name', self.name, 'letters, digits, - and _')
+        require(self.metric in METRICS, 'metric', self.metric, f'one of {", ".join(METRICS)}')
+        require(self.claim in ('less', 'greater'), 'claim', self.claim, 'less or greater')
+
+
 @dataclasses.dataclass
 class ExperimentConfig:
     """config/experiments/<name>.yaml."""
@@ -65,6 +88,8 @@ class ExperimentConfig:
     budgets: dict = field({}, 'Budget name -> {steps, seeds, eval_episodes, train}.')
     default_budget: str = field('reduced', 'The budget used when none is asked for.')
     figure_by: str = field('', 'An axis whose levels get their own row of panels.')
+    contrasts: list = field([], 'The primary contrasts ({name, a, b, condition, metric, '
+                            'claim}): Welch tests, Holm-corrected across them.')
 
     def validate(self) -> None:
         require(bool(self.name) and self.name.replace('_', '').isalnum(), 'name', self.name,
@@ -143,9 +168,25 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
                 for axis, levels in exp.axes.items()}
     exp.budgets = {name: from_mapping(Budget, b, f'budgets.{name}')
                    for name, b in exp.budgets.items()}
+    exp.contrasts = [_contrast(exp, c, f'contrasts[{i}]') for i, c in enumerate(exp.contrasts)]
     for budget in exp.budgets:  # every run's config checked before anything runs
         plan(exp, budget, Path('.'))
     return exp
+
+
+def _contrast(exp: ExperimentConfig, data, where: str) -> Contrast:
+    require(isinstance(data, dict), where, data, 'a mapping')
+    contrast = from_mapping(Contrast, data, where)
+    for side in ('a', 'b'):
+        chosen = getattr(contrast, side)
+        require(isinstance(chosen, dict) and set(chosen) == set(exp.axes), f'{where}.{side}',
+                chosen, f'a level for each axis ({", ".join(exp.axes)})')
+        for axis, level in chosen.items():
+            names = [lv.name for lv in exp.axes[axis]]
+            require(level in names, f'{where}.{side}.{axis}', level, f'one of {", ".join(names)}')
+    require(contrast.condition in exp.evaluations, f'{where}.condition', contrast.condition,
+            f'one of {", ".join(exp.evaluations)}')
+    return contrast
 
 
 def experiment_dir(exp: ExperimentConfig, budget: str, out: Path) -> Path:

@@ -1,5 +1,7 @@
-"""An experiment's results: the statistics over seeds (mean and 95 % Student-t interval), the
-finished runs' episode logs, and the tables of results.csv and results.md."""
+"""An experiment's results: the statistics over seeds (mean and 95 % Student-t interval;
+crash rates with a Wilson interval over the evaluation episodes), the study's contrasts
+(Welch tests, Holm-corrected, each with its verdict), the finished runs' episode logs, and
+the tables of results.csv, contrasts.csv and results.md."""
 
 from __future__ import annotations
 
@@ -24,6 +26,44 @@ def mean_ci(values) -> tuple[float, float, int]:
         return float(values[0]), float('nan'), 1
     half = stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / np.sqrt(n)
     return float(values.mean()), float(half), n
+
+
+# The two-sided 95 % normal quantile, and the family-wise error rate of the contrasts.
+Z95 = 1.959963984540054
+ALPHA = 0.05
+
+
+def wilson(successes: int, n: int) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a proportion successes/n ((nan, nan) for n = 0):
+    inside [0, 1] and not collapsed at 0 or n, unlike the normal interval."""
+    if n == 0:
+        return float('nan'), float('nan')
+    p, z2 = successes / n, Z95 ** 2
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = Z95 * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return float(centre - half), float(centre + half)
+
+
+def holm(pvalues) -> list[float]:
+    """Holm's step-down adjusted p-values, in the order given: the i-th smallest times
+    (m - i), made non-decreasing along that order, capped at 1; NaN stays NaN and does not
+    count in m."""
+    p = np.asarray(pvalues, dtype=float)
+    finite = np.flatnonzero(np.isfinite(p))
+    adjusted = np.full(len(p), np.nan)
+    running = 0.0
+    for rank, i in enumerate(finite[np.argsort(p[finite], kind='stable')]):
+        running = max(running, min(1.0, (len(finite) - rank) * p[i]))
+        adjusted[i] = running
+    return adjusted.tolist()
+
+
+def verdict(claim: str, mean_a: float, mean_b: float, p_adjusted: float) -> str:
+    """'holds' when the adjusted p is under ALPHA in the claimed direction, 'contradicted'
+    when it is under ALPHA the other way, 'not shown' otherwise (too few seeds included)."""
+    if not np.isfinite(p_adjusted) or p_adjusted >= ALPHA:
+        return 'not shown'
+    return 'holds' if (mean_a < mean_b) == (claim == 'less') else 'contradicted'
 
 
 def _fmt(mean: float, half: float, digits: int = 3) -> str:
@@ -56,8 +96,59 @@ def summarize(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarra
             for key, name in (('mean_distance_last_5s_m', 'distance_m'),
                               ('crash_rate', 'crash_rate'), ('mean_rotor_rpm', 'rotor_rpm')):
                 row[name], row[f'{name}_ci95'], _ = mean_ci([s[key] for s in per_seed])
+            row['crashes'] = sum(s['crashes'] for s in per_seed)
+            row['episodes'] = sum(_episodes(run, condition) for run in done)
+            row['crash_rate_wilson_lo'], row['crash_rate_wilson_hi'] = wilson(
+                row['crashes'], row['episodes'])
             row['train_distance_m'], row['train_distance_m_ci95'], _ = mean_ci(tail)
             rows.append(row)
+    return rows
+
+
+def _episodes(run: Run, condition: str) -> int:
+    """How many evaluation episodes a finished run flew under ``condition``."""
+    with np.load(run.directory / f'eval_{condition}.npz') as series:
+        return int(series['distance_m'].shape[0])
+
+
+def per_seed(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray],
+             chosen: dict, condition: str, metric: str) -> list[float]:
+    """The metric of each finished seed of the variant with the levels ``chosen``."""
+    key = {'distance_m': 'mean_distance_last_5s_m', 'crash_rate': 'crash_rate',
+           'rotor_rpm': 'mean_rotor_rpm'}.get(metric)
+    values = []
+    for run in runs:
+        if run.done() and all(level.name == chosen[axis]
+                              for axis, level in zip(exp.axes, run.variant)):
+            if key is None:  # train_distance_m
+                values.append(_training_tail(logs[run.directory]))
+            else:
+                result = json.loads((run.directory / 'result.json').read_text())
+                values.append(result['conditions'][condition][key])
+    return values
+
+
+def contrasts(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray]) -> list[dict]:
+    """One row per declared contrast: per-seed means of both sides, Welch's t and p (NaN
+    with fewer than two seeds a side), the Holm-adjusted p over the study's contrasts, and
+    the verdict on the claim."""
+    from scipy import stats
+    rows = []
+    for c in exp.contrasts:
+        a, b = (per_seed(exp, runs, logs, side, c.condition, c.metric) for side in (c.a, c.b))
+        a, b = ([v for v in side if np.isfinite(v)] for side in (a, b))
+        t, p = (stats.ttest_ind(a, b, equal_var=False) if min(len(a), len(b)) >= 2
+                and np.var(a) + np.var(b) > 0 else (float('nan'), float('nan')))
+        rows.append({'contrast': c.name, 'metric': c.metric, 'condition': c.condition,
+                     'claim': c.claim,
+                     'a': ' '.join(c.a.values()), 'b': ' '.join(c.b.values()),
+                     'n_a': len(a), 'n_b': len(b),
+                     'mean_a': float(np.mean(a)) if a else float('nan'),
+                     'mean_b': float(np.mean(b)) if b else float('nan'),
+                     't': float(t), 'p': float(p)})
+    for row, adjusted in zip(rows, holm([r['p'] for r in rows])):
+        row['p_holm'] = adjusted
+        row['verdict'] = verdict(row['claim'], row['mean_a'], row['mean_b'], adjusted)
     return rows
 
 
@@ -79,11 +170,13 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
                   logs: dict[Path, np.ndarray], directory: Path) -> list[Path]:
     """results.csv and results.md (which shows the figures beside the table)."""
     rows = summarize(exp, runs, logs)
-    columns = list(rows[0])
     csv_path = directory / 'results.csv'
-    write_atomically(csv_path, lambda tmp: Path(tmp).write_text(
-        ','.join(columns) + '\n' + ''.join(
-            ','.join(str(row[c]) for c in columns) + '\n' for row in rows)))
+    _write_csv(csv_path, rows)
+    written = [csv_path]
+    tested = contrasts(exp, runs, logs)
+    if tested:
+        written.append(directory / 'contrasts.csv')
+        _write_csv(written[-1], tested)
     budget = exp.budgets[budget_name]
     header = list(exp.axes) + ['condition', 'seeds', 'distance [m]', 'crash rate',
                                'rotor speed [rpm]', 'train distance [m]']
@@ -91,17 +184,41 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
              f'{budget.steps} training steps per run, {budget.eval_episodes} evaluation '
              'episodes per run and condition; mean ± 95 % CI (Student t) over seeds. '
              'Distance: mean distance to target over the last 5 s of each evaluation '
-             'episode; train distance: mean episode distance over the last tenth of training.',
+             'episode; train distance: mean episode distance over the last tenth of training; '
+             'crash rate: crashed of all evaluation episodes of the finished seeds, with its '
+             '95 % Wilson interval (episodes counted as independent).',
              '', '| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
     for row in rows:
         lines.append('| ' + ' | '.join(
             [row[a] for a in exp.axes]
             + [row['condition'], f'{row["seeds"]}/{row["of"]}',
                _fmt(row['distance_m'], row['distance_m_ci95']),
-               _fmt(row['crash_rate'], row['crash_rate_ci95'], 2),
+               f'{row["crashes"]}/{row["episodes"]} [{row["crash_rate_wilson_lo"]:.2f}, '
+               f'{row["crash_rate_wilson_hi"]:.2f}]',
                _fmt(row['rotor_rpm'], row['rotor_rpm_ci95'], 0),
                _fmt(row['train_distance_m'], row['train_distance_m_ci95'])]) + ' |')
+    if tested:
+        lines += ['', '## Contrasts', '',
+                  f'Welch t-test over seeds per contrast, p Holm-adjusted over the study\'s '
+                  f'{len(tested)} contrasts at α = {ALPHA:g}: **holds** when the adjusted p is '
+                  'under α in the claimed direction, **contradicted** when under α the other '
+                  'way, **not shown** otherwise (and with fewer than two seeds a side).', '',
+                  '| contrast | a | b | condition | metric | claim | a (n) | b (n) | p | '
+                  'p (Holm) | verdict |', '|' + '---|' * 11]
+        for r in tested:
+            lines.append(f'| {r["contrast"]} | {r["a"]} | {r["b"]} | {r["condition"]} | '
+                         f'{r["metric"]} | a {r["claim"]} than b | '
+                         f'{r["mean_a"]:.3f} ({r["n_a"]}) | {r["mean_b"]:.3f} ({r["n_b"]}) | '
+                         f'{r["p"]:.3g} | {r["p_holm"]:.3g} | '
+                         f'{r["verdict"]} |')
     lines += ['', '![training](training.png)', '', '![evaluation](evaluation.png)', '']
     md_path = directory / 'results.md'
     write_atomically(md_path, lambda tmp: Path(tmp).write_text('\n'.join(lines)))
-    return [csv_path, md_path]
+    return written + [md_path]
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    columns = list(rows[0])
+    write_atomically(path, lambda tmp: Path(tmp).write_text(
+        ','.join(columns) + '\n' + ''.join(
+            ','.join(str(row[c]) for c in columns) + '\n' for row in rows)))
