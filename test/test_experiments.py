@@ -17,7 +17,8 @@ from scipy import stats
 
 from quad_rl.config import ConfigError
 from quad_rl.experiments.plan import load_experiment, merge, plan
-from quad_rl.experiments.results import contrasts, holm, mean_ci, verdict, wilson
+from quad_rl.experiments.results import contrasts, verdict
+from quad_rl.stats import holm, mean_ci, wilson
 from quad_rl.training import EpisodeLog, read_episode_log
 from waits import wait_for
 
