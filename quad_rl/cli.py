@@ -181,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_report)
     sub.add_parser('experiment', add_help=False, help="run one of the paper's studies "
                    '(see quad-rl experiment --help)')
+    sub.add_parser('robustness', add_help=False, help='policies and the PID under a table of '
+                   'disturbances (see quad-rl robustness --help)')
     sub.add_parser('replay', add_help=False, help='publish a bag back onto its topics '
                    '(see quad-rl replay --help)')
     # Listed here for --help; main() hands the words after it to quad_rl.disturbance_cli.
@@ -197,6 +199,9 @@ def main(argv=None) -> int:
     if argv[:1] == ['experiment']:
         from quad_rl.experiments.cli import main as experiment_main
         return experiment_main(argv[1:], vec_env_factory=make_vec_env)
+    if argv[:1] == ['robustness']:
+        from quad_rl.robustness import main as robustness_main
+        return robustness_main(argv[1:])
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:])

@@ -49,12 +49,15 @@ def evaluate(policy_path: Path, cfg: TrainConfig, seeds,
 
 
 def fly_and_score(env: HoverEnv, act: Callable[[np.ndarray], np.ndarray],
-                  seeds) -> dict[str, Any]:
+                  seeds, on_reset: Callable[[], None] | None = None) -> dict[str, Any]:
     """Fly ``act(observation) -> action`` in ``env`` from each seed's start until the episode
-    ends; the metric of :func:`evaluate`."""
+    ends (``on_reset()`` after each reset, for a controller with state of its own); the
+    metric of :func:`evaluate`."""
     episodes = []
     for seed in seeds:
         obs, info = env.reset(seed=int(seed))
+        if on_reset is not None:
+            on_reset()
         distances, rpm, crashed = [info['distance_m']], [], False
         for _ in range(env.task.max_steps):
             obs, _, terminated, truncated, info = env.step(act(obs))
