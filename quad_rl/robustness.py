@@ -81,8 +81,9 @@ class Flyer:
     on_reset: Callable[[], None] | None = None
 
 
-def policy_flyer(run_dir: Path) -> Flyer:
-    """The run's final policy in its own env, its VecNormalize statistics applied."""
+def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
+    """The run's final policy in its own env, its VecNormalize statistics applied; named
+    ``label`` (default: the run folder's name)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
     from quad_rl.train_config import algorithm_class
     require((run_dir / 'final.zip').is_file(), 'run', str(run_dir),
@@ -100,8 +101,8 @@ def policy_flyer(run_dir: Path) -> Flyer:
     def act(env, obs):
         o = norm.normalize_obs(obs) if norm is not None else obs
         return model.predict(o, deterministic=True)[0]
-    return Flyer(run_dir.name, lambda d: in_process_env(dataclasses.replace(cfg, disturbance=d)),
-                 act)
+    return Flyer(label or run_dir.name,
+                 lambda d: in_process_env(dataclasses.replace(cfg, disturbance=d)), act)
 
 
 def pid_flyer(cfg: TrainConfig) -> Flyer:
@@ -201,18 +202,18 @@ def _plot(policies: list[str], cell: dict, path: Path) -> None:
     crash = np.array([[cell[(p, c)]['crash_rate'] for p in policies] for c in names])
     fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(policies), 0.32 * len(names) + 1.6),
                            constrained_layout=True)
-    image = ax.imshow(np.maximum(distance, 1e-3), cmap='viridis_r', aspect='auto',
-                      norm=LogNorm(vmin=max(1e-3, distance.min()), vmax=distance.max()))
+    norm = LogNorm(vmin=max(1e-3, distance.min()), vmax=max(distance.max(), 2e-3))
+    image = ax.imshow(np.maximum(distance, 1e-3), cmap='viridis_r', aspect='auto', norm=norm)
     for i in range(len(names)):
         for j in range(len(policies)):
             crashed = f'\n{crash[i, j]:.0%} crashed' if crash[i, j] > 0 else ''
-            text = f'{distance[i, j]:.3f}{crashed}'
-            ax.text(j, i, text, ha='center', va='center', fontsize=6,
-                    color='red' if crash[i, j] > 0 else 'white')
+            dark = norm(max(distance[i, j], 1e-3)) > 0.45  # dark cells get white text
+            ax.text(j, i, f'{distance[i, j]:.3f} m{crashed}', ha='center', va='center',
+                    fontsize=6, color='white' if dark else 'black')
     ax.set_xticks(range(len(policies)), policies, rotation=20, ha='right', fontsize=8)
     ax.set_yticks(range(len(names)), names, fontsize=7)
     fig.colorbar(image, ax=ax, label='mean distance over the last 5 s [m]')
-    ax.set_title('distance to target under each condition (red: starts crashed)')
+    ax.set_title('distance to target, and the starts that crashed', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
 
@@ -226,6 +227,8 @@ def main(argv=None) -> int:
                         'and config.yaml)')
     parser.add_argument('--pid', action='store_true', help='fly the cascaded PID too (on the '
                         "first run's task and simulator, or the defaults)")
+    parser.add_argument('--labels', nargs='+', help='names for the runs in the table, in '
+                        'order (default: the run folders\' names)')
     parser.add_argument('--seeds', type=int, default=20, help='starts per cell (default 20)')
     parser.add_argument('--out', default='runs/robustness', help='output folder (default: '
                         'runs/robustness)')
@@ -233,7 +236,10 @@ def main(argv=None) -> int:
     try:
         require(args.runs or args.pid, 'runs', args.runs, 'at least one run folder or --pid')
         require(args.seeds > 0, 'seeds', args.seeds, 'an integer > 0')
-        flyers = [policy_flyer(Path(run)) for run in args.runs]
+        labels = args.labels or [None] * len(args.runs)
+        require(len(labels) == len(args.runs), 'labels', args.labels,
+                f'one name for each of the {len(args.runs)} run(s)')
+        flyers = [policy_flyer(Path(run), label) for run, label in zip(args.runs, labels)]
         if args.pid:  # on the first run's task and simulator
             flyers.append(pid_flyer(load_train_config(Path(args.runs[0]) / 'config.yaml')
                                     if args.runs else TrainConfig()))
