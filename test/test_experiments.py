@@ -274,59 +274,51 @@ def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, backe
 
 
 @pytest.fixture
-def ray_cluster(ros_env):
-    """A Ray cluster of two nodes of one CPU each on this host (a head and a worker, each its
-    own raylet), with token authentication; yields its address."""
+def ray_cluster(hosts, ros_env):
+    """A Ray cluster on two of the namespace hosts: the head on host 0, a worker node on host
+    1, one CPU each, with token authentication; yields its address and the environment to
+    run a driver with (on host 0, as a driver runs on a node of its cluster)."""
     env = dict(ros_env, RAY_AUTH_MODE='token', RAY_USAGE_STATS_ENABLED='0')
     ray = str(Path(sys.executable).parent / 'ray')
-    port = 46000 + int(ros_env['ROS_DOMAIN_ID'])  # the domain is leased: no other test has it
-    nodes = []
-
-    def start(*args):
-        log = tempfile.TemporaryFile('w+')
-        nodes.append((subprocess.Popen([ray, 'start', '--block', '--num-cpus', '1',
-                                        '--disable-usage-stats', *args], env=env, stdout=log,
-                                       stderr=subprocess.STDOUT, start_new_session=True), log))
+    address = f'{hosts.addresses[0]}:6379'
+    for i, role in enumerate((['--head', '--port', '6379', '--include-dashboard', 'false'],
+                              ['--address', address])):
+        log = tempfile.TemporaryFile('w+')  # the hosts fixture ends what runs in the hosts
+        proc = subprocess.Popen(hosts.command(i, [
+            ray, 'start', '--block', '--num-cpus', '1', '--disable-usage-stats',
+            '--node-ip-address', hosts.addresses[i], *role]), env=env, stdout=log,
+            stderr=subprocess.STDOUT)
 
         def started():
             log.seek(0)
-            return 'Ray runtime started' in log.read() or nodes[-1][0].poll() is not None
-        wait_for(started, 60, f'ray start {args} did not start')
-        log.seek(0)
-        return log.read()
-
-    try:
-        text = start('--head', '--port', str(port), '--include-dashboard', 'false')
-        address = re.search(r"ray start --address='([^']+)'", text).group(1)
-        start('--address', address)
-        yield address, env
-    finally:  # the nodes' processes are in their process groups: they go with them
-        for proc, log in nodes:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-            log.close()
+            return 'Ray runtime started' in log.read() or proc.poll() is not None
+        wait_for(started, 60, f'ray start on host {i} did not start')
+        assert proc.poll() is None, (log.seek(0), log.read())[1][-2000:]
+    yield address, env
 
 
 @pytest.mark.slow
 def test_a_study_on_a_ray_cluster_gives_the_results_of_the_local_backend(
-        ray_cluster, ros_env, tmp_path):
+        hosts, ray_cluster, ros_env, tmp_path):
     address, env = ray_cluster
     study = str(_write(tmp_path, _small_study(2, 1)))
     proc = _experiment([study, '--jobs', '2', '--out', str(tmp_path / 'local')], env=ros_env)
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out[-3000:]
-    proc = _experiment([study, '--backend', 'ray', '--address', address, '--out',
-                        str(tmp_path / 'ray')], env=env)
+    proc = subprocess.Popen(hosts.command(0, [
+        sys.executable, '-m', 'quad_rl.cli', 'experiment', study, '--backend', 'ray',
+        '--address', address, '--out', str(tmp_path / 'ray')]), stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, env=env)
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out[-3000:]
     assert f'2 at a time on the Ray cluster at {address} (2 node(s)' in out
     local, ray = ((tmp_path / side / 'small' / 'tiny' / 'results.csv').read_text()
                   for side in ('local', 'ray'))
     assert ray == local
-    # both nodes ran runs (one CPU each, two runs in flight)
-    nodes = {re.search(r'ray node (\w+)', log.read_text()).group(1)
+    # both hosts ran runs (one CPU each, two runs in flight)
+    nodes = {re.search(r'ray node \w+ \(([\d.]+)\)', log.read_text()).group(1)
              for log in (tmp_path / 'ray').glob('small/tiny/runs/*/*/job.log')}
-    assert len(nodes) == 2, nodes
+    assert nodes == set(hosts.addresses[:2]), nodes
 
 
 def test_a_changed_config_does_not_reuse_old_runs(ros_env, tmp_path):
