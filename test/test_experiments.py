@@ -244,7 +244,7 @@ def _job_processes(tmp_path) -> list[str]:
 @pytest.mark.slow
 @pytest.mark.parametrize('backend', ['local', 'ray'])
 def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, backend, tmp_path):
-    args = [str(_write(tmp_path, _small_study(3, 1))), '--jobs', '1', '--backend', backend,
+    args = [str(_write(tmp_path, _small_study(2, 1))), '--jobs', '1', '--backend', backend,
             '--out', str(tmp_path)]
     runs = tmp_path / 'small' / 'tiny' / 'runs'
     proc = _experiment(args, env=ros_env)
@@ -259,18 +259,17 @@ def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, backe
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out[-3000:]
     finished = {p: p.stat().st_mtime_ns for p in runs.glob('*/*/result.json')}
-    assert 1 <= len(finished) < 3, out[-3000:]
+    assert len(finished) == 1, out[-3000:]  # the second was in flight
     assert 'run the same command again' in out
     assert not _job_processes(tmp_path)  # nothing of the interrupted runs is left running
 
     proc = _experiment(args, env=ros_env)
     out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, out[-3000:]
-    assert f'({len(finished)} already finished), {3 - len(finished)} to run' in out
-    assert out.count('  finished ') == 3 - len(finished)
+    assert '(1 already finished), 1 to run' in out and out.count('  finished ') == 1
     assert {p: p.stat().st_mtime_ns for p in finished} == finished  # not redone
-    assert len(list(runs.glob('*/*/result.json'))) == 3
-    _check_outputs(tmp_path / 'small' / 'tiny', 3)
+    assert len(list(runs.glob('*/*/result.json'))) == 2
+    _check_outputs(tmp_path / 'small' / 'tiny', 2)
 
 
 @pytest.fixture
