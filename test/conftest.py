@@ -50,3 +50,19 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope='module')
+def domain():
+    """(environment, rclpy context) of a ROS domain of this module's own, localhost only, for
+    its node processes (as ros_env, which is per test: these outlive one test)."""
+    import rclpy
+    lease = lease_domain()
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in ros_environment(domain_id=lease.domain).items():
+            mp.setenv(key, value)
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        yield dict(os.environ, RCUTILS_LOGGING_BUFFERED_STREAM='0'), context
+        rclpy.try_shutdown(context=context)
+    lease.release()

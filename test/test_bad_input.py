@@ -30,7 +30,6 @@ from quad_rl.config import ConfigError, from_mapping, split_params  # noqa: E402
 from quad_rl.disturbance_params import parse_ros_parameters  # noqa: E402
 from quad_rl.disturbances import build_disturbance  # noqa: E402
 from quad_rl.paths import share_dir  # noqa: E402
-from quad_rl.processes import ros_environment  # noqa: E402
 from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
 from quad_rl.ros.nodes.controller import EpisodeConfig  # noqa: E402
@@ -41,7 +40,6 @@ from quad_rl.physics import RPM_TO_RAD_S, SimConfig  # noqa: E402
 from quad_rl.pid_control import PidConfig  # noqa: E402
 from quad_rl.reward import RewardConfig  # noqa: E402
 from quad_rl.train_config import load_train_config  # noqa: E402
-from ros_domains import lease_domain  # noqa: E402
 
 NAN, INF = float('nan'), float('inf')
 PYB_HZ, TICKS = 240, 8                 # the simulator's default rates: 30 Hz control
@@ -291,22 +289,6 @@ def test_a_bad_node_parameter_exits_2_with_one_error_line_before_starting(
 
 
 # -- messages to real node processes over real topics ------------------------------------------
-
-@pytest.fixture(scope='module')
-def domain():
-    """(environment, rclpy context) of a ROS domain of this module's own, localhost only, for
-    its node processes (as conftest's ros_env, which is per test: these outlive one test)."""
-    import rclpy
-    lease = lease_domain()
-    with pytest.MonkeyPatch.context() as mp:
-        for key, value in ros_environment(domain_id=lease.domain).items():
-            mp.setenv(key, value)
-        context = rclpy.Context()
-        rclpy.init(context=context)
-        yield dict(os.environ, RCUTILS_LOGGING_BUFFERED_STREAM='0'), context
-        rclpy.try_shutdown(context=context)
-    lease.release()
-
 
 class NodeProcess:
     """One installed node executable under test, in a namespace of its own, and a probe node

@@ -14,10 +14,12 @@ from quad_rl.disturbance_params import ROS_OWN_PARAMETERS
 C = TypeVar('C')
 
 
-def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None) -> C:
+def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
+                   read_only: bool = False) -> C:
     """Declare one ROS parameter per dataclass field (or the ``only`` ones), with the field's
     docstring as description, and build the validated config from their values (parameter
-    files given with --params-file override the defaults). Raises a one-line ConfigError."""
+    files given with --params-file override the defaults). Raises a one-line ConfigError.
+    ``read_only``: values fixed at start; rclpy refuses a later change with a reason."""
     names = set(only) if only is not None else None
     default = cls()
     values = {}
@@ -25,7 +27,7 @@ def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None) 
         if names is not None and f.name not in names:
             continue
         descriptor = ParameterDescriptor(description=f.metadata.get('doc', ''),
-                                         dynamic_typing=True)
+                                         dynamic_typing=True, read_only=read_only)
         param = node.declare_parameter(f.name, getattr(default, f.name), descriptor)
         values[f.name] = _plain(param.value)
     return from_mapping(cls, values, where=node.get_name())
@@ -44,23 +46,31 @@ def reject_unknown_parameters(node: Node) -> None:
                           f'{", ".join(sorted(declared - set(ROS_OWN_PARAMETERS)))}')
 
 
-def validating_callback(node: Node, cls: type, current: object):
-    """A set-parameters callback that accepts a change only if the whole config stays valid;
-    the accepted config is handed to ``node.on_config_change`` if the node defines it."""
+def runtime_parameters(node: Node, classes: Iterable[type], apply) -> None:
+    """Accept a change of parameters of ``classes`` (over ``set_parameters``, as ``ros2 param
+    set`` calls it) only if every config it touches stays valid, and refuse it otherwise with
+    the one-line reason. The configs are built from the node's current values, so changes
+    accepted earlier but not yet applied are kept; ``apply`` gets ``{class: new config}`` of
+    the touched ones. Parameters declared ``read_only`` never get here: rclpy refuses them."""
+    classes = tuple(classes)
+
     def callback(params) -> SetParametersResult:
-        values = {f.name: getattr(current(), f.name) for f in dataclasses.fields(cls)
-                  if node.has_parameter(f.name)}
-        values.update({param.name: _plain(param.value) for param in params
-                       if param.name in values})
-        try:
-            cfg = from_mapping(cls, values, where=node.get_name())
-        except ConfigError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        handler = getattr(node, 'on_config_change', None)
-        if handler is not None:
-            handler(cfg)
+        given = {param.name: _plain(param.value) for param in params}
+        changed = {}
+        for cls in classes:
+            names = [f.name for f in dataclasses.fields(cls) if node.has_parameter(f.name)]
+            if not given.keys() & set(names):
+                continue
+            values = {name: given[name] if name in given
+                      else _plain(node.get_parameter(name).value) for name in names}
+            try:
+                changed[cls] = from_mapping(cls, values, where=node.get_name())
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if changed:
+            apply(changed)
         return SetParametersResult(successful=True)
-    return callback
+    node.add_on_set_parameters_callback(callback)
 
 
 def _plain(value):

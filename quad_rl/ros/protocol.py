@@ -207,7 +207,7 @@ def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointSta
 
 
 def parameter(name: str, value) -> Parameter:
-    """A typed rcl_interfaces Parameter (int, float, bool, str or list of floats)."""
+    """A typed rcl_interfaces Parameter (int, float, bool, str, list of str or of floats)."""
     pv = ParameterValue()
     if isinstance(value, bool):
         pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
@@ -217,6 +217,8 @@ def parameter(name: str, value) -> Parameter:
         pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
     elif isinstance(value, str):
         pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+    elif value and all(isinstance(v, str) for v in value):
+        pv.type, pv.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, list(value)
     else:
         pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
         pv.double_array_value = [float(v) for v in value]

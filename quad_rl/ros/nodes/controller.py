@@ -14,7 +14,7 @@ from quad_rl.config import field, require
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 from quad_rl.pilot import PolicyPilot
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
                                   state_of)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
@@ -56,14 +56,17 @@ class ControllerNode(Node):
     """Waits until the simulator's odom, rotor_cmd and reset endpoints are matched, then for
     each episode: resets the controller, resets the peers and the simulator
     (:class:`LockstepClient`) and answers every new state on ``odom`` with a rotor command
-    stamped with that state's time."""
+    stamped with that state's time. Changes of the PID and vehicle parameters apply from the
+    next episode; the episode parameters are read-only."""
 
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
         self.pid_cfg = declare_config(self, PidConfig)
-        self.episode_cfg = declare_config(self, EpisodeConfig)
+        self.episode_cfg = declare_config(self, EpisodeConfig, read_only=True)
         self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
         reject_unknown_parameters(self)
+        self._changed: dict = {}
+        runtime_parameters(self, [PidConfig, SimConfig], self._changed.update)
         if self.episode_cfg.policy_run:
             self.pilot = PolicyPilot(self.episode_cfg.policy_run)
             self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
@@ -101,6 +104,13 @@ class ControllerNode(Node):
 
     def _start_episode(self) -> None:
         wait_for_known_subscribers(self, (self.client.cmd_pub,))
+        if self._changed:  # gains, target or vehicle changed: a new PID from this episode
+            self.pid_cfg = self._changed.pop(PidConfig, self.pid_cfg)
+            self.vehicle = self._changed.pop(SimConfig, self.vehicle)
+            if not self.episode_cfg.policy_run:
+                self.pilot = CascadedPid(self.pid_cfg, self.vehicle)
+            self.get_logger().info(f'episode {self._episode}: parameters changed, target '
+                                   f'{self.pid_cfg.target_position_m} m')
         self.pilot.reset()
         self._steps = 0
         # Active before the simulator answers: its initial state may come first.

@@ -120,7 +120,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
-        self.cfg = declare_config(self, RecorderConfig)
+        self.cfg = declare_config(self, RecorderConfig, read_only=True)
         reject_unknown_parameters(self)
         topics = resolve_topics(self.cfg)
         self._last_stamp: dict[str, int] = {}

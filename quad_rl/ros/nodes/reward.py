@@ -44,7 +44,6 @@ from pathlib import Path
 import rclpy.logging
 import torch
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -105,12 +104,10 @@ class RewardNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('reward', **kwargs)
-        self.cfg = declare_config(self, RewardConfig)
-        self.node_cfg = declare_config(self, RewardNodeConfig)
+        # Read-only: a reward that changed mid-run would make one run's rewards incomparable.
+        self.cfg = declare_config(self, RewardConfig, read_only=True)
+        self.node_cfg = declare_config(self, RewardNodeConfig, read_only=True)
         reject_unknown_parameters(self)
-        self._fixed = {f.name for cls in (RewardConfig, RewardNodeConfig)
-                       for f in dataclasses.fields(cls)}
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.reward = MultiPidReward(self.cfg)
         self._weights_path = (Path(self.node_cfg.weights_path).expanduser()
                               if self.node_cfg.weights_path and self.cfg.mode == 'learned'
@@ -137,14 +134,6 @@ class RewardNode(Node):
             log.info('weights_path is empty: the learned attention is not saved')
 
     # -- parameters and weights ------------------------------------------------------
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        fixed = [p.name for p in params if p.name in self._fixed]
-        if fixed:
-            return SetParametersResult(
-                successful=False, reason=f'{", ".join(fixed)} cannot change while the reward '
-                'node runs: restart it with the new value')
-        return SetParametersResult(successful=True)
 
     def _load_weights(self, path: Path) -> None:
         try:

@@ -19,7 +19,7 @@ from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
-from quad_rl.ros.params import declare_config, reject_unknown_parameters, validating_callback
+from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
 from quad_rl.ros import cdr
 from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS, ODOM,
                                   ROTOR_CMD, ROTOR_SPEED, SIM_RESET, START_FIELDS, WIND, WRENCH,
@@ -64,11 +64,10 @@ class SimulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('simulator', **kwargs)
         self.cfg = declare_config(self, SimConfig)
-        self.node_cfg = declare_config(self, SimulatorNodeConfig)
+        self.node_cfg = declare_config(self, SimulatorNodeConfig, read_only=True)
         reject_unknown_parameters(self)
         self._pending_cfg: SimConfig | None = None
-        self.add_on_set_parameters_callback(validating_callback(self, SimConfig,
-                                                                lambda: self.cfg))
+        runtime_parameters(self, [SimConfig], self._on_config_change)
         self.sim = QuadrotorSim(self.cfg)
         self._tick = 0
         self._episode_started = False
@@ -97,9 +96,23 @@ class SimulatorNode(Node):
             f'motor_time_constant_s={self.cfg.motor_time_constant_s}, '
             f'wait_for_disturbance={self.node_cfg.wait_for_disturbance}')
 
-    def on_config_change(self, cfg: SimConfig) -> None:
-        """Accepted parameter changes rebuild the simulator at the next reset."""
-        self._pending_cfg = cfg
+    def _on_config_change(self, changed: dict) -> None:
+        """Accepted changes of the physics rebuild the simulator at the next reset."""
+        self._pending_cfg = changed[SimConfig]
+
+    def _rebuild(self, cfg: SimConfig) -> None:
+        """A new simulator for changed parameters; sim time goes on from where it was (at a
+        new physics rate, from the first tick of that rate not before it)."""
+        old, now = dataclasses.asdict(self.cfg), self._now()
+        self.sim.close()
+        self.cfg, self._pending_cfg = cfg, None
+        self.sim = QuadrotorSim(cfg)
+        self._tick = self._first_tick_at(now)
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k}={v!r}' for k, v in dataclasses.asdict(cfg).items() if old[k] != v))
+
+    def _first_tick_at(self, ns: int) -> int:
+        return -(-ns * self.cfg.pyb_freq_hz // 1_000_000_000)
 
     def _now(self) -> int:
         """Sim time of the current state, ns."""
@@ -116,16 +129,13 @@ class SimulatorNode(Node):
         if 'episode' in kwargs:
             kwargs['seed'] = episode_seed(kwargs.get('seed', 0), kwargs.pop('episode'))
         if self._pending_cfg is not None:
-            self.sim.close()
-            self.cfg, self._pending_cfg = self._pending_cfg, None
-            self.sim = QuadrotorSim(self.cfg)
+            self._rebuild(self._pending_cfg)
         try:
             state = self.sim.reset(**kwargs)
         except (ConfigError, ValueError, TypeError) as exc:
             return answer_reset(self, response, exc)
         if 'after_stamp_ns' in graph:  # the first tick at or after it, then one period on
-            self._tick = max(self._tick, -(-graph['after_stamp_ns'] * self.cfg.pyb_freq_hz
-                                           // 1_000_000_000))
+            self._tick = max(self._tick, self._first_tick_at(graph['after_stamp_ns']))
         self._resets = graph.get('episode_number', self._resets)
         self._tick += self.cfg.substeps
         self._episode_started = True
