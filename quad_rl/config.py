@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
@@ -113,15 +114,39 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
     return value
 
 
-def load_ros_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
-    """The ``ros__parameters`` of one node from a ROS 2 parameter file (``{}`` if absent)."""
+class _RosYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading numbers as ROS 2's parameter parser does: YAML 1.1 makes
+    ``1e9`` and ``1.0e9`` strings (it wants a dot and a signed exponent), rcl reads them as
+    doubles, and a user's ``episode_s: 1e9`` must mean the same to the CLI as to a node."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$'),
+    list('-+0123456789.'))
+
+
+def read_yaml_mapping(path: str | Path, what: str) -> dict:
+    """A YAML file that must hold a mapping (numbers read as rcl reads them); a one-line
+    ConfigError if it cannot be read or is not a mapping."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.load(path.read_text(), Loader=_RosYamlLoader)
     except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read parameter file {path}: {exc}'.splitlines()[0]) from None
+        raise ConfigError(f'cannot read {what} {path}: {exc}'.splitlines()[0]) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f'{what} {path} is invalid: expected a YAML mapping, got a '
+                          f'{type(data).__name__}')
+    return data
+
+
+def load_ros_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of one node from a ROS 2 parameter file (``{}`` if absent)."""
+    data = read_yaml_mapping(path, 'parameter file')
     for key, section in data.items():
-        if key.strip('/').split('/')[-1] in (node_name, '**') and isinstance(section, dict):
+        if str(key).strip('/').split('/')[-1] in (node_name, '**') and isinstance(section, dict):
             return dict(section.get('ros__parameters', {}))
     return {}
 

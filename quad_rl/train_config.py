@@ -7,9 +7,8 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.config import (ConfigError, field, from_mapping, read_yaml_mapping, require,
+                            require_int)
 from quad_rl.hover_env import HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES
@@ -61,6 +60,7 @@ class TrainConfig:
     def validate(self) -> None:
         require(self.algo in ALGOS, 'algo', self.algo, f'one of {", ".join(ALGOS)}')
         require(self.graph in GRAPHS, 'graph', self.graph, f'one of {", ".join(GRAPHS)}')
+        require_int('seed', self.seed, 0, 2**32 - 1)  # what NumPy and SB3 seed with
         for name in ('total_timesteps', 'n_envs', 'checkpoint_every_steps', 'torch_threads'):
             value = getattr(self, name)
             require(isinstance(value, int) and value > 0, name, value, 'an integer > 0')
@@ -91,15 +91,7 @@ class TrainConfig:
             except ConfigError as exc:
                 raise ConfigError(f'disturbance.{exc}') from None
         if self.hyperparameters:
-            import inspect
-            own = {'self', 'policy', 'env', 'seed', 'device', 'tensorboard_log', 'verbose',
-                   '_init_setup_model'}
-            known = set(inspect.signature(algorithm_class(self.algo).__init__).parameters) - own
-            for key, value in self.hyperparameters.items():
-                if key not in known:
-                    raise ConfigError(f'hyperparameters.{key} is not a known parameter of '
-                                      f'{self.algo.upper()} (given {value!r}): expected one of '
-                                      f'{", ".join(sorted(known))}')
+            _check_hyperparameters(self.algo, self.hyperparameters)
 
     def configs(self) -> tuple[HoverTaskConfig, SimConfig, RewardConfig]:
         return (from_mapping(HoverTaskConfig, self.task, 'task'),
@@ -108,14 +100,55 @@ class TrainConfig:
 
 
 def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
-    try:
-        data = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read training config {path}: {exc}'.splitlines()[0]) from None
-    require(isinstance(data, dict), f'training config {path}', data,
-            'a mapping of TrainConfig fields (algo: ppo, ...)')
+    data = read_yaml_mapping(path, 'training config')
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return from_mapping(TrainConfig, data)
+
+
+# A YAML value's type -> (the annotations it satisfies, how to say it).
+_YAML_KINDS = {bool: ((bool,), 'true or false'), int: ((int, float), 'an integer'),
+               float: ((float,), 'a number'), str: ((str,), 'a string'),
+               list: ((list, tuple), 'a list'), tuple: ((tuple,), 'a list'),
+               dict: ((dict,), 'a mapping'),
+               type(None): ((type(None),), 'null')}
+
+
+def _check_hyperparameters(algo: str, values: dict) -> None:
+    """Each key a keyword of the SB3 algorithm, with a value of a type its annotation allows
+    (SB3 itself would fail later, after the run folder was made)."""
+    import inspect
+    own = {'self', 'policy', 'env', 'seed', 'device', 'tensorboard_log', 'verbose',
+           '_init_setup_model'}
+    known = {name: p.annotation for name, p in inspect.signature(
+        algorithm_class(algo).__init__).parameters.items() if name not in own}
+    for key, value in values.items():
+        if key not in known:
+            raise ConfigError(f'hyperparameters.{key} is not a known parameter of '
+                              f'{algo.upper()} (given {value!r}): expected one of '
+                              f'{", ".join(sorted(known))}')
+        allowed = _plain_types(known[key])
+        if allowed and not any(t in allowed for t in _YAML_KINDS.get(type(value), ((),))[0]):
+            raise ConfigError(f'hyperparameters.{key}={value!r} is invalid: expected '
+                              + ' or '.join(dict.fromkeys(_YAML_KINDS[t][1] for t in allowed)))
+
+
+def _plain_types(annotation) -> tuple:
+    """The plain types (bool, int, float, str, list, tuple, dict, None) that an annotation
+    allows, callables left out (YAML cannot give one); () when it allows anything else."""
+    import collections.abc
+    import types
+    import typing
+    union = (isinstance(annotation, types.UnionType)
+             or typing.get_origin(annotation) is typing.Union)
+    out = []
+    for member in typing.get_args(annotation) if union else (annotation,):
+        origin = typing.get_origin(member) or member
+        if origin is collections.abc.Callable:
+            continue
+        if origin not in _YAML_KINDS:
+            return ()
+        out.append(origin)
+    return tuple(out)
 
 
 def algorithm_class(name: str):

@@ -26,7 +26,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from quad_rl.config import ConfigError, from_mapping, split_params  # noqa: E402
+from quad_rl.config import ConfigError, from_mapping, load_ros_yaml, split_params  # noqa: E402
 from quad_rl.disturbance_params import parse_ros_parameters  # noqa: E402
 from quad_rl.disturbances import build_disturbance  # noqa: E402
 from quad_rl.paths import share_dir  # noqa: E402
@@ -153,7 +153,14 @@ TRAIN_CONFIGS = [
     ('disturbance-model', 'disturbance: {models: [hurricane]}', ['model', "'hurricane'"]),
     ('disturbance-nan', 'disturbance: {models: [sine], sine: {amplitude_n: .nan}}',
      ['disturbance.sine.amplitude_n', 'nan']),
-    ('not-a-mapping', '- ppo\n- sac', ['training config', "['ppo', 'sac']"]),
+    ('not-a-mapping', '- ppo\n- sac',
+     ['training config', 'bad.yaml', 'a YAML mapping, got a list']),
+    ('seed-negative', 'seed: -1', ['seed', '-1', '[0, 4294967295]']),
+    ('seed-too-large', 'seed: 4294967296', ['seed', '4294967296']),
+    ('hyperparameter-type', 'hyperparameters: {learning_rate: fast}',
+     ['hyperparameters.learning_rate', "'fast'", 'a number']),
+    ('hyperparameter-int', 'hyperparameters: {n_steps: 1e3}',
+     ['hyperparameters.n_steps', '1000.0', 'an integer']),
     ('yaml-syntax', 'algo: [ppo', ['cannot read training config', 'bad.yaml']),
 ]
 
@@ -165,6 +172,51 @@ def test_a_bad_training_config_is_a_one_line_error(tmp_path, text, expected):
     with pytest.raises(ConfigError) as err:
         load_train_config(path)
     assert_one_line_naming(str(err.value), expected)
+
+
+def test_a_long_file_that_is_not_a_mapping_is_not_printed(tmp_path):
+    path = tmp_path / 'bad.yaml'
+    path.write_text('\n'.join(f'- item {i}' for i in range(1000)))
+    with pytest.raises(ConfigError) as err:
+        load_train_config(path)
+    assert 'item' not in str(err.value) and len(str(err.value)) < 200
+
+
+@pytest.mark.parametrize('text, value', [('1e9', 1e9), ('1.0e9', 1e9), ('+2.5E-3', 2.5e-3),
+                                         ('.5e3', 500.0), ('1e+9', 1e9), ('1.5', 1.5)])
+def test_numbers_are_read_as_ros_2_parameter_files_read_them(tmp_path, text, value):
+    # PyYAML alone reads 1e9 and 1.0e9 as strings; rcl's parser as doubles.
+    path = tmp_path / 'train.yaml'
+    path.write_text(f'task: {{episode_s: {text}}}')
+    task, _, _ = load_train_config(path).configs()
+    assert task.episode_s == value and isinstance(task.episode_s, float)
+    path.write_text(f'/**/simulator:\n  ros__parameters:\n    mass_kg: {text}\n')
+    assert load_ros_yaml(path, 'simulator') == {'mass_kg': value}
+
+
+@pytest.mark.parametrize('options, config, expected', [
+    (['--seed', '-1'], None, ['seed', '-1']),
+    ([], {'hyperparameters': {'learning_rate': 'fast'}},
+     ['hyperparameters.learning_rate', "'fast'"]),
+    ([], ['not', 'a', 'mapping'], ['training config', 'got a list']),
+], ids=['seed', 'hyperparameter-type', 'not-a-mapping'])
+def test_quad_rl_train_refuses_bad_input_before_making_anything(
+        tmp_path, capsys, options, config, expected):
+    from quad_rl.cli import main
+    path = share_dir() / 'config' / 'train_hover.yaml'
+    if config is not None:
+        path = tmp_path / 'bad.yaml'
+        base = yaml.safe_load((share_dir() / 'config' / 'train_hover.yaml').read_text())
+        path.write_text(yaml.safe_dump(dict(base, **config) if isinstance(config, dict)
+                                       else config))
+    out = tmp_path / 'runs'
+    status = main(['train', '--config', str(path), '--graph', 'in-process', '--out', str(out),
+                   *options])
+    captured = capsys.readouterr()
+    lines = [line for line in captured.err.splitlines() if line.strip()]
+    assert status == 2 and not out.exists(), captured
+    assert len(lines) == 1 and lines[0].startswith('quad-rl train: error: '), captured
+    assert_one_line_naming(lines[0], expected)
 
 
 # -- configs through the command lines ---------------------------------------------------------

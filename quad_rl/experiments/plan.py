@@ -9,9 +9,7 @@ import dataclasses
 import itertools
 from pathlib import Path
 
-import yaml
-
-from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.config import ConfigError, field, from_mapping, read_yaml_mapping, require
 from quad_rl.paths import config_dir
 from quad_rl.train_config import TrainConfig
 
@@ -127,18 +125,9 @@ def resolve_config_path(name_or_path: str) -> Path:
                       f'of {", ".join(shipped_names())}')
 
 
-def _read_yaml(path: Path, what: str) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read {what} {path}: {exc}'.splitlines()[0]) from None
-    require(isinstance(data, dict), what, str(path), 'a YAML mapping')
-    return data
-
-
 def load_experiment(path: str | Path) -> ExperimentConfig:
     path = resolve_config_path(str(path))
-    exp = from_mapping(ExperimentConfig, _read_yaml(path, 'experiment config'))
+    exp = from_mapping(ExperimentConfig, read_yaml_mapping(path, 'experiment config'))
     exp.axes = {axis: [from_mapping(Level, level, f'axes.{axis}') for level in levels]
                 for axis, levels in exp.axes.items()}
     exp.budgets = {name: from_mapping(Budget, b, f'budgets.{name}')
@@ -163,8 +152,8 @@ def plan(exp: ExperimentConfig, budget_name: str, out: Path) -> list[Run]:
     for variant in itertools.product(*exp.axes.values()):
         bases = [level.base for level in variant if level.base]
         require(len(bases) <= 1, 'base', bases, 'at most one axis level with a base')
-        data = merge(_read_yaml(config_dir() / (bases[0] if bases else exp.base),
-                                'training config'), exp.train)
+        data = merge(read_yaml_mapping(config_dir() / (bases[0] if bases else exp.base),
+                                       'training config'), exp.train)
         for level in variant:
             data = merge(data, level.train)
         data = merge(data, budget.train)
