@@ -6,7 +6,9 @@
 #   sine_z: {model: sine, axis: z}
 # arma_wind.ar and arma_wind.ma default to []: a ROS parameter file reads [] as unset, so they
 # are left out here (p: 1 with no ar is the AR(1) calibrated by correlation_time_s).
-disturbance:
+# /**/disturbance: the disturbance node in any namespace (rcl matches full node names: a bare
+# `disturbance:` would reach /disturbance only).
+/**/disturbance:
   ros__parameters:
     models: [dryden]
     seed: 0

@@ -1,6 +1,8 @@
 # Reward node parameters (quad_rl.reward.RewardConfig holds the same defaults; this file may
 # only override them). Every reward, Q value and env_reward lies in [q_min, 2].
-reward:
+# /**/reward: the reward node in any namespace (rcl matches full node names: a bare
+# `reward:` would reach /reward only).
+/**/reward:
   ros__parameters:
     # env | single_pid | mean_pid | frozen | learned | softmin. frozen is the paper's
     # Algorithm 4 literally: seeded W_q, W_k, W_v that nothing ever updates.

@@ -7,6 +7,7 @@ these dataclasses (see ``quad_rl.ros.params``); YAML files under ``config/`` use
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import re
@@ -142,13 +143,44 @@ def read_yaml_mapping(path: str | Path, what: str) -> dict:
     return data
 
 
-def load_ros_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
-    """The ``ros__parameters`` of one node from a ROS 2 parameter file (``{}`` if absent)."""
+def load_ros_yaml(path: str | Path, node: str) -> dict[str, Any]:
+    """The ``ros__parameters`` that a ROS 2 parameter file gives the node ``node``, matched
+    as rcl matches them: ``node`` is its full name (``/quad_0/simulator``; a bare name is in
+    the root namespace); a section key is a full name in which ``/*`` stands for one
+    namespace token and ``/**`` for any number, a key without a leading ``/`` is taken from
+    the root; every matching section applies, later ones over earlier ones (``{}`` if
+    none). So ``/**/simulator:`` reaches every simulator and ``simulator:`` only
+    ``/simulator``."""
     data = read_yaml_mapping(path, 'parameter file')
+    full = '/' + node.lstrip('/')
+    values: dict[str, Any] = {}
     for key, section in data.items():
-        if str(key).strip('/').split('/')[-1] in (node_name, '**') and isinstance(section, dict):
-            return dict(section.get('ros__parameters', {}))
-    return {}
+        if isinstance(section, dict) and node_name_matches(str(key), full):
+            params = section.get('ros__parameters', {})
+            if not isinstance(params, dict):
+                raise ConfigError(f'parameter file {path}: {key}.ros__parameters is invalid: '
+                                  f'expected a mapping, got a {type(params).__name__}')
+            values = merge(values, params)
+    return values
+
+
+def merge(base: dict, overrides: dict) -> dict:
+    """``overrides`` merged into a copy of ``base``, mappings key by key."""
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def node_name_matches(key: str, full_name: str) -> bool:
+    """Whether a parameter file's section ``key`` applies to the node ``full_name``."""
+    key = '/' + key.lstrip('/')
+    pattern = ''.join('(/[^/]+)*' if token == '**' else '/[^/]+' if token == '*'
+                      else '/' + re.escape(token) for token in key.split('/')[1:])
+    return re.fullmatch(pattern, full_name) is not None
 
 
 def split_params(values: Mapping[str, Any], classes: tuple[type, ...], where: str) -> tuple:

@@ -13,8 +13,8 @@ import pytest
 import yaml
 from scipy import stats
 
-from quad_rl.config import ConfigError
-from quad_rl.experiments.plan import load_experiment, merge, plan
+from quad_rl.config import ConfigError, merge
+from quad_rl.experiments.plan import load_experiment, plan
 from quad_rl.experiments.results import mean_ci
 from quad_rl.training import EpisodeLog, read_episode_log
 from waits import wait_for

@@ -12,7 +12,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
 
-from quad_rl.config import episode_seed
+from quad_rl.config import episode_seed, load_ros_yaml
 from quad_rl.flight import fly
 from quad_rl.paths import share_dir
 from quad_rl.ros.graph import fly_over_topics, node_executable
@@ -92,6 +92,43 @@ def test_a_bad_parameter_is_a_one_line_error_and_exit_status_2(ros_env, param, v
     assert len(errors) == 1 and 'is invalid' in errors[0], proc.stderr
     assert ('pyb_freq_hz' if param == 'ctrl_freq_hz' else param) in errors[0]
     assert 'Traceback' not in proc.stderr
+
+
+@pytest.mark.parametrize('name', ['simulator', 'controller', 'disturbance', 'reward'])
+def test_shipped_parameter_files_reach_the_node_in_any_namespace(name):
+    path = share_dir() / 'config' / f'{name}.yaml'
+    values = load_ros_yaml(path, name)
+    assert values and all(load_ros_yaml(path, f'{ns}/{name}') == values
+                          for ns in ('/quad_0', '/a/b'))
+
+
+def test_a_namespaced_node_exits_2_on_a_bad_value_in_its_file_and_warns_of_a_bare_one(
+        ros_env, tmp_path):
+    shipped = (share_dir() / 'config' / 'simulator.yaml').read_text()
+    assert shipped.count('\n/**/simulator:\n') == 1
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(shipped.replace('ctrl_freq_hz: 30', 'ctrl_freq_hz: 7'))
+    assert load_ros_yaml(bad, '/quad_0/simulator')['ctrl_freq_hz'] == 7  # the CLI's view
+    proc = subprocess.run([str(node_executable('simulator')), '--ros-args', '--params-file',
+                           str(bad), '-r', '__ns:=/quad_0'], env=ros_env, capture_output=True,
+                          text=True, timeout=30)
+    errors = [line for line in proc.stderr.splitlines() if 'ERROR' in line]
+    assert proc.returncode == 2 and len(errors) == 1, proc.stderr
+    assert 'ctrl_freq_hz' in errors[0] and 'pyb_freq_hz' in errors[0]
+    # The old bare form reaches /simulator only: rcl ignores it under /quad_0, the node says so.
+    bare = tmp_path / 'bare.yaml'
+    bare.write_text(shipped.replace('\n/**/simulator:\n', '\nsimulator:\n'))
+    assert load_ros_yaml(bare, '/quad_0/simulator') == {}
+    proc = subprocess.Popen([str(node_executable('simulator')), '--ros-args', '--params-file',
+                             str(bare), '-r', '__ns:=/quad_0'], env=ros_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        line = next(line for line in proc.stderr if 'WARN' in line or 'ERROR' in line)
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+    assert "section 'simulator' does not apply to /quad_0/simulator" in line
+    assert '/**/simulator' in line
 
 
 def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):

@@ -4,12 +4,11 @@ config and its folder."""
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import itertools
 from pathlib import Path
 
-from quad_rl.config import ConfigError, field, from_mapping, read_yaml_mapping, require
+from quad_rl.config import ConfigError, field, from_mapping, merge, read_yaml_mapping, require
 from quad_rl.paths import config_dir
 from quad_rl.train_config import TrainConfig
 
@@ -94,17 +93,6 @@ class Run:
 
     def done(self) -> bool:
         return (self.directory / 'result.json').exists()
-
-
-def merge(base: dict, overrides: dict) -> dict:
-    """``overrides`` merged into a copy of ``base``, mappings key by key."""
-    out = copy.deepcopy(base)
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
 
 
 def shipped_names() -> list[str]:

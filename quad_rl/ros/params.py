@@ -8,7 +8,8 @@ from typing import Iterable, TypeVar
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
-from quad_rl.config import ConfigError, from_mapping
+from quad_rl.config import (ConfigError, from_mapping, node_name_matches,
+                            read_yaml_mapping)
 from quad_rl.disturbance_params import ROS_OWN_PARAMETERS
 
 C = TypeVar('C')
@@ -71,6 +72,25 @@ def runtime_parameters(node: Node, classes: Iterable[type], apply) -> None:
             apply(changed)
         return SetParametersResult(successful=True)
     node.add_on_set_parameters_callback(callback)
+
+
+def warn_unmatched_sections(node: Node, argv: list[str]) -> None:
+    """One warning per section of a ``--params-file`` named after this node that rcl does not
+    apply to it: ``simulator:`` is ``/simulator`` only, so the file would be ignored in a
+    namespace without a word. (Files rcl cannot read never get here: rcl refuses them.)"""
+    full = node.get_fully_qualified_name()
+    files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
+    for path in files:
+        try:
+            keys = list(read_yaml_mapping(path, 'parameter file'))
+        except ConfigError:
+            continue
+        for key in keys:
+            if (str(key).rstrip('/').rpartition('/')[2] == node.get_name()
+                    and not node_name_matches(str(key), full)):
+                node.get_logger().warning(
+                    f'{path}: section {key!r} does not apply to {full} (rcl matches full node '
+                    f'names): name it /**/{node.get_name()} to reach every namespace')
 
 
 def _plain(value):

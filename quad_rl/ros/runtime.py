@@ -3,12 +3,14 @@ docs/design.md §6), with a one-line error and exit status 2 for a bad parameter
 
 from __future__ import annotations
 
+import sys
 import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from quad_rl.config import ConfigError
+from quad_rl.ros.params import warn_unmatched_sections
 
 # How often spin() looks at the futures, stop() and the deadline, s.
 SLICE_S = 0.05
@@ -60,6 +62,7 @@ def run_node(factory, args=None) -> int:
         rclpy.logging.get_logger('quad_rl').error(str(exc))
         rclpy.try_shutdown()
         return 2
+    warn_unmatched_sections(node, list(sys.argv if args is None else args))
     status = 0
     try:
         spin([node])
