@@ -1,10 +1,12 @@
-"""Launch the simulator and the PID controller (for full ROS 2 installs with ros2 launch)."""
+"""Launch the simulator and the PID controller (for full ROS 2 installs with ros2 launch), with
+the discovery settings quad-rl uses (localhost only, the fast-discovery Fast DDS profile; both
+kept if set); the launch ends when the controller has flown its episodes."""
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import SetEnvironmentVariable
+from launch.actions import SetEnvironmentVariable, Shutdown
 from launch_ros.actions import Node
 
 
@@ -13,8 +15,11 @@ def generate_launch_description():
     return LaunchDescription([
         SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')),
+        SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', os.environ.get(
+            'FASTRTPS_DEFAULT_PROFILES_FILE', os.path.join(config, 'fastdds_localhost.xml'))),
         Node(package='quad_rl', executable='simulator', name='simulator', output='screen',
              parameters=[os.path.join(config, 'simulator.yaml')]),
         Node(package='quad_rl', executable='controller', name='controller', output='screen',
-             parameters=[os.path.join(config, 'controller.yaml')]),
+             parameters=[os.path.join(config, 'controller.yaml')],
+             on_exit=Shutdown(reason='the controller has flown its episodes')),
     ])

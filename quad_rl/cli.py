@@ -33,6 +33,7 @@ def _fly(args) -> int:
     from quad_rl.pid_control import PidConfig
     from quad_rl.files import write_atomically
     from quad_rl.plots import plot_flight
+    from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.graph import fly_over_topics
     from quad_rl.ros.nodes.controller import EpisodeConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
@@ -44,6 +45,7 @@ def _fly(args) -> int:
     # Validated here so a bad file is one line from us, not a failed child process.
     split_params(sim_params, (SimConfig, SimulatorNodeConfig), 'simulator')
     pid_cfg, _ = split_params(ctrl_params, (PidConfig, EpisodeConfig), 'controller')
+    apply_ros_environment(announce='quad-rl fly')
     mode = 'composed' if args.composed else 'multi-process'
     print(f'flying the PID controller against the simulator over ROS 2 topics ({mode})...')
     traj, _ = fly_over_topics(sim_params, ctrl_params, composed=args.composed,
@@ -70,8 +72,8 @@ def _train(args) -> int:
     cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml',
                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
                              'total_timesteps': args.steps, 'n_envs': args.n_envs})
-    if cfg.graph != 'in-process':
-        apply_ros_environment()
+    if cfg.graph != 'in-process':  # an external graph is found where the user started it
+        apply_ros_environment(choose_domain=cfg.graph != 'external', announce='quad-rl train')
     # Ctrl-C and SIGTERM ask the run to stop (checkpoint written, nodes stopped); the handler
     # only asks: raising from it could interrupt rclpy's C++ mid-call.
     signal.signal(signal.SIGINT, request_stop)
@@ -125,7 +127,9 @@ def _eval(args) -> int:
 
 
 def _bench(args) -> int:
+    from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.bench import run_benchmarks
+    apply_ros_environment(announce='quad-rl bench')
     run_benchmarks(steps=args.steps)
     return 0
 

@@ -15,6 +15,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from quad_rl.config import require
 from quad_rl.paths import config_dir
 
 # What a lockstep env does when a peer node is lost (TrainConfig.on_node_loss).
@@ -34,17 +35,28 @@ class NodeLost(RuntimeError):
         super().__init__(f'{", ".join(self.nodes)} went quiet: {detail}')
 
 
-def ros_environment(domain_id: int | None = None) -> dict[str, str]:
+def ros_environment(domain_id: int | None = None, choose_domain: bool = True
+                    ) -> dict[str, str]:
     """Environment variables for everything the project starts: localhost-only discovery, the
-    fast-discovery Fast DDS profile, and a random domain unless one is given or set."""
+    fast-discovery Fast DDS profile, the RMW, and a random domain, unless given or set.
+    Whatever of them the environment sets is kept (a graph started by hand there must be
+    found). ``choose_domain=False`` (joining an existing graph): with no ROS_DOMAIN_ID set,
+    none is added, so rclpy uses domain 0 as every node started without one does."""
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                            'LOCALHOST'),
-           'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
-    if domain_id is None:
-        domain_id = int(os.environ.get('ROS_DOMAIN_ID') or random.choice(RANDOM_DOMAINS))
-    env['ROS_DOMAIN_ID'] = str(domain_id)
+           'RMW_IMPLEMENTATION': os.environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp'}
+    if domain_id is None and os.environ.get('ROS_DOMAIN_ID'):
+        text = os.environ['ROS_DOMAIN_ID']
+        require(text.strip().isdigit(), 'ROS_DOMAIN_ID', text, 'an integer domain id')
+        domain_id = int(text)
+    if domain_id is None and choose_domain:
+        domain_id = random.choice(RANDOM_DOMAINS)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
     profile = config_dir() / 'fastdds_localhost.xml'
-    if profile.exists():
+    if os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']
+    elif profile.exists():
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     return env
 
@@ -101,10 +113,22 @@ def _open_lock_file(path: Path) -> int | None:
     return fd
 
 
-def apply_ros_environment(domain_id: int | None = None) -> dict[str, str]:
-    """Set ros_environment() in this process (before rclpy.init) and return it."""
-    env = ros_environment(domain_id)
+def apply_ros_environment(domain_id: int | None = None, choose_domain: bool = True,
+                          announce: str | None = None) -> dict[str, str]:
+    """Set ros_environment() in this process (before rclpy.init) and return it. With
+    ``announce`` (the command's name) print where the graph is, so that ``ros2 topic echo``,
+    RViz or Foxglove can be pointed at it."""
+    drawn = domain_id is None and not os.environ.get('ROS_DOMAIN_ID') and choose_domain
+    env = ros_environment(domain_id, choose_domain)
     os.environ.update(env)
+    if announce:
+        domain = env.get('ROS_DOMAIN_ID')
+        how = ('drawn at random; set ROS_DOMAIN_ID to choose it' if drawn
+               else 'ROS_DOMAIN_ID unset: the default' if domain is None
+               else 'from ROS_DOMAIN_ID' if domain_id is None else 'given')
+        print(f'{announce}: ROS 2 domain {domain or 0} ({how}), '
+              f'{env["RMW_IMPLEMENTATION"]}, discovery range '
+              f'{env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}', flush=True)
     return env
 
 

@@ -15,6 +15,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
+from quad_rl.config import ConfigError  # noqa: E402
 from quad_rl.paths import share_dir  # noqa: E402
 from quad_rl.experiments.runner import RUN_DOMAINS  # noqa: E402
 from quad_rl.processes import (RANDOM_DOMAINS, DomainLease, apply_ros_environment,  # noqa: E402
@@ -112,11 +113,38 @@ def test_a_test_holds_its_domain_and_experiment_runs_use_another_range(ros_env):
     assert not set(RUN_DOMAINS) & set(RANDOM_DOMAINS)
 
 
+def test_the_users_rmw_profile_and_domain_are_kept_and_a_joining_run_adds_none(
+        clean_ros_environment, monkeypatch, capsys):
+    env = ros_environment(choose_domain=False)
+    assert 'ROS_DOMAIN_ID' not in env  # rclpy's default, domain 0, as nodes started by hand
+    assert apply_ros_environment(choose_domain=False, announce='x') == env
+    assert capsys.readouterr().out.startswith('x: ROS 2 domain 0 (ROS_DOMAIN_ID unset')
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    apply_ros_environment(announce='x')
+    drawn = os.environ['ROS_DOMAIN_ID']
+    assert capsys.readouterr().out.startswith(f'x: ROS 2 domain {drawn} (drawn at random')
+    monkeypatch.setenv('RMW_IMPLEMENTATION', 'rmw_cyclonedds_cpp')
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/etc/my_profile.xml')
+    monkeypatch.setenv('ROS_DOMAIN_ID', '42')
+    for joining in (True, False):
+        env = ros_environment(choose_domain=not joining)
+        assert (env['RMW_IMPLEMENTATION'], env['FASTRTPS_DEFAULT_PROFILES_FILE'],
+                env['ROS_DOMAIN_ID']) == ('rmw_cyclonedds_cpp', '/etc/my_profile.xml', '42')
+    monkeypatch.setenv('ROS_DOMAIN_ID', 'five')
+    with pytest.raises(ConfigError, match="ROS_DOMAIN_ID='five' is invalid"):
+        ros_environment()
+
+
 @pytest.mark.parametrize('launch_file', ['fly.launch.py', 'train.launch.py'])
-def test_launch_files_default_to_localhost_discovery(launch_file):
+def test_launch_files_set_the_discovery_settings_and_end_with_their_driver(launch_file):
     text = (share_dir() / 'launch' / launch_file).read_text()
     assert "SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE'" in text
     assert "'LOCALHOST'" in text
+    # The profile that ros_environment() gives everything quad-rl starts, kept if set.
+    assert "SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE'" in text
+    assert "'fastdds_localhost.xml'" in text and (share_dir() / 'config' /
+                                                  'fastdds_localhost.xml').is_file()
+    assert text.count('on_exit=Shutdown(') == 1
 
 
 TASK = HoverTaskConfig(episode_s=1.5)

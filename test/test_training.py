@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from process_tree import alive, descendants, environ, script_name, start_training
 from quad_rl.evaluation import fly_and_score, in_process_env
@@ -238,6 +239,31 @@ def test_the_learner_executable_names_the_missing_peers(ros_env):
     errors = [line for line in proc.stderr.splitlines() if 'error' in line]
     assert proc.returncode == 2
     assert len(errors) == 1 and 'missing simulator odom publisher' in errors[0], proc.stderr
+
+
+@pytest.mark.slow
+def test_the_learner_joins_nodes_started_by_hand_in_the_environments_domain(ros_env, tmp_path):
+    # As a user would: ROS_DOMAIN_ID set in the shell, simulator and reward started by hand in
+    # /quad_0, then the learner, which must not choose a domain of its own.
+    from quad_rl.processes import node_processes
+    from quad_rl.ros.graph import params_args
+    reward = {'mode': 'env', 'k_exponent': 0.5}
+    (tmp_path / 'train.yaml').write_text(yaml.safe_dump({
+        'algo': 'ppo', 'n_envs': 1, 'total_timesteps': 64, 'normalize': False,
+        'hyperparameters': {'n_steps': 64, 'batch_size': 32}, 'reward': reward,
+        'task': {'episode_s': 1.0}, 'eval_seeds': [10000], 'sim': {}}))
+    nodes = [[str(node_executable(name))] + params_args(overrides=params, namespace='/quad_0')
+             for name, params in (('simulator', {}), ('reward', reward))]
+    with node_processes(nodes, {}, tmp_path / 'logs'):
+        proc = subprocess.run([str(node_executable('learner')), '--config',
+                               str(tmp_path / 'train.yaml'), '--out', str(tmp_path / 'runs'),
+                               '--no-record'], env=ros_env, capture_output=True, text=True,
+                              timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first = proc.stdout.splitlines()[0]
+    assert first.startswith(f'quad-rl train: ROS 2 domain {ros_env["ROS_DOMAIN_ID"]} (from '
+                            'ROS_DOMAIN_ID), rmw_fastrtps_cpp'), proc.stdout
+    assert '64 steps in' in proc.stdout
 
 
 def test_evaluations_during_training_are_logged_and_stop_it_once_it_hovers(tmp_path):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from quad_rl.config import ConfigError, require
 from quad_rl.experiments.plan import load_experiment, plan, shipped_names
-from quad_rl.experiments.runner import run_experiment, run_job
+from quad_rl.experiments.runner import RUN_DOMAINS, run_experiment, run_job
 
 
 def main(argv=None, vec_env_factory=None) -> int:
@@ -48,6 +48,8 @@ def main(argv=None, vec_env_factory=None) -> int:
             print(f'{len(runs)} runs x {b.steps} steps = {len(runs) * b.steps} training steps, '
                   f'{len(runs) * len(exp.evaluations) * b.eval_episodes} evaluation episodes')
             return 0
+        print(f'quad-rl experiment: each run on a ROS 2 domain of its own in '
+              f'{RUN_DOMAINS.start}..{RUN_DOMAINS.stop - 1} (its job.log names it)', flush=True)
         return run_experiment(exp, budget, Path(args.out), args.jobs)
     except ConfigError as exc:
         print(f'quad-rl experiment: error: {exc}', file=sys.stderr)

@@ -39,7 +39,7 @@ def run_job(run_dir: Path, vec_env_factory=None) -> int:
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
     if cfg.graph != 'in-process':
-        apply_ros_environment()
+        apply_ros_environment(announce=f'quad-rl experiment run {run_dir.name}')
     try:
         if not (run_dir / 'final.zip').exists():
             train(cfg, run_dir.parent, run_dir=run_dir, progress=False,
