@@ -147,3 +147,46 @@ def test_graph_env_passes_the_sb3_env_checker(ros_env, ros_namespace):
 def test_missing_peers_are_named_after_the_timeout(ros_env, ros_namespace):
     with pytest.raises(TimeoutError, match='missing simulator odom publisher.*reward/reset'):
         LockstepHoverEnv(TASK, mode='external', namespace=ros_namespace, peer_timeout_s=0.5)
+
+
+def test_two_envs_make_one_clock_that_a_use_sim_time_node_sees_only_move_forward(
+        ros_env, rclpy_context):
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from quad_rl.ros.lockstep_env import graph_vec_env
+    from quad_rl.ros.protocol import LOOP_QOS, stamp_ns
+    from quad_rl.train_config import TrainConfig
+
+    observer = Node('clock_observer', context=rclpy_context,
+                    parameter_overrides=[Parameter('use_sim_time', value=True)])
+    seen = []  # (the /clock message, the observer's clock then), ns
+
+    def on_clock(msg):
+        seen.append((stamp_ns(msg.clock), observer.get_clock().now().nanoseconds))
+    observer.create_subscription(Clock, '/clock', on_clock, LOOP_QOS)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(observer)
+    spinning = threading.Thread(target=executor.spin, daemon=True)
+    spinning.start()
+    vec = graph_vec_env(TrainConfig(graph='composed', n_envs=2, task={'episode_s': 1.0}))
+    try:
+        vec.reset()
+        for _ in range(3):  # the second simulator's time runs 3 control periods ahead
+            vec.envs[1].reset()
+        for _ in range(40):
+            vec.step(np.zeros((2, 4)))
+        publishers = observer.count_publishers('/clock')
+    finally:
+        vec.close()
+        executor.shutdown()
+        spinning.join(timeout=5)
+        observer.destroy_node()
+    stamps, now = np.array(seen).T if seen else ([], [])
+    assert publishers == 1 and len(seen) >= 40
+    assert np.all(np.diff(stamps) > 0), 'sim time on /clock went back'
+    assert np.all(np.diff(now) >= 0) and now[-1] > 0, "the observer's clock went back"

@@ -26,14 +26,16 @@ from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
 from quad_rl.ros.protocol import LOOP_QOS, parameter  # noqa: E402
 from waits import wait_for  # noqa: E402
 
-NODES = {
+# Every node on sim time: their timers (waiting for peers, flushing the bag) are wall time
+# all the same, so the graph starts before /clock does.
+NODES = {name: dict(values, use_sim_time=True) for name, values in {
     'simulator': {},
     'disturbance': {},
     'reward': {'mode': 'mean_pid'},
     'recorder': {},
     'controller': {'episodes': 0, 'episode_steps': 30, 'reset_disturbance': True,
                    'reset_reward': True},
-}
+}.items()}
 
 
 class Graph:
@@ -44,8 +46,9 @@ class Graph:
         env, context = domain
         self.ns = f'/p{uuid.uuid4().hex[:10]}'
         self.log_dir = log_dir
-        overrides = dict(NODES, recorder={'namespaces': f"['{self.ns}']",
-                                          'out_dir': str(log_dir / 'bags')})
+        recorder = dict(NODES['recorder'], namespaces=f"['{self.ns}']",
+                        out_dir=str(log_dir / 'bags'))
+        overrides = dict(NODES, recorder=recorder)
         self.commands = [[str(node_executable(name))]
                          + params_args(overrides=values, namespace=self.ns)
                          for name, values in overrides.items()]

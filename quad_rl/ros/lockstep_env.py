@@ -57,7 +57,8 @@ class LockstepHoverEnv(gym.Env):
                  reward: RewardConfig | None = None, mode: str = 'composed',
                  namespace: str = '', context=None, peer_timeout_s: float = 10.0,
                  step_timeout_s: float = 1.5, log_dir=None, disturbance: dict | None = None,
-                 on_node_loss: str = 'stop', node_wait_s: float = 30.0):
+                 on_node_loss: str = 'stop', node_wait_s: float = 30.0,
+                 publish_clock: bool = True):
         super().__init__()
         if on_node_loss not in NODE_LOSS_POLICIES:
             raise ValueError(f'on_node_loss={on_node_loss!r} is invalid: expected one of '
@@ -90,6 +91,7 @@ class LockstepHoverEnv(gym.Env):
         sim_params = {f.name: getattr(self.sim_cfg, f.name)
                       for f in dataclasses.fields(SimConfig)}
         sim_params['wait_for_disturbance'] = bool(disturbance)
+        sim_params['publish_clock'] = publish_clock
         params = {'simulator': sim_params, 'reward': dataclasses.asdict(self.reward_cfg)}
         if disturbance:
             params['disturbance'] = dict(flatten_parameters(disturbance),
@@ -403,7 +405,8 @@ class LockstepVecEnv(DummyVecEnv):
 def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> LockstepVecEnv:
     """The training envs of a graph run (quad_rl.training.VecEnvFactory): ``cfg.n_envs``
     LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of
-    ``env_namespace(i)``, started per ``cfg.graph``."""
+    ``env_namespace(i)``, started per ``cfg.graph``; the first env's simulator is the
+    graph's one /clock (docs/design.md §3)."""
     task, sim, reward = cfg.configs()
 
     def make(index: int):
@@ -411,5 +414,5 @@ def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> LockstepVecE
             task, sim, reward, mode=cfg.graph, namespace=env_namespace(index),
             log_dir=log_dir, disturbance=cfg.disturbance or None,
             on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
-            step_timeout_s=cfg.step_timeout_s)
+            step_timeout_s=cfg.step_timeout_s, publish_clock=index == 0)
     return LockstepVecEnv([make(i) for i in range(cfg.n_envs)])

@@ -24,6 +24,7 @@ from quad_rl.config import ConfigError
 from quad_rl.physics import QuadState
 from quad_rl.reward import NUM_EVALUATORS, RewardOutput
 from quad_rl.ros import cdr
+from quad_rl.ros.runtime import wall_timer
 
 # -- names (relative to the graph's namespace, except /clock) -----------------------------
 
@@ -291,7 +292,7 @@ class ResetCall:
         self.answer_s, self.attempts_left = answer_s, attempts
         self.future = Future()
         self._call = None
-        self._timer = node.create_timer(min(0.05, answer_s), self._check)
+        self._timer = wall_timer(node, min(0.05, answer_s), self._check)
         self._node = node
         self._send()
 

@@ -7,6 +7,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from quad_rl.config import ConfigError
@@ -42,6 +43,13 @@ def spin(nodes, context=None, timeout_s: float | None = None, stop=None) -> None
                 now = time.monotonic()
     finally:
         executor.shutdown()
+
+
+def wall_timer(node, period_s: float, callback):
+    """A timer on the steady clock: the nodes' timers wait for peers, flush files and resend
+    answers, all in wall time, so ``use_sim_time:=true`` (rclpy's parameter on every node)
+    must not stop them until /clock moves, nor tie them to it."""
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:

@@ -17,7 +17,7 @@ from quad_rl.pilot import PolicyPilot
 from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
                                   state_of)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
 
 # A reset call with no answer after RESET_ANSWER_S s is made again, RESET_ATTEMPTS in all.
 RESET_ANSWER_S = 3.0
@@ -87,7 +87,7 @@ class ControllerNode(Node):
                                      command_subscribers=self.episode_cfg.command_subscribers,
                                      answer_s=RESET_ANSWER_S, attempts=RESET_ATTEMPTS)
         self._started = time.monotonic()
-        self._peer_timer = self.create_timer(0.02, self._wait_for_peers)
+        self._peer_timer = wall_timer(self, 0.02, self._wait_for_peers)
 
     def _wait_for_peers(self) -> None:
         missing = self.client.missing()

@@ -21,7 +21,7 @@ from quad_rl.physics import SimConfig
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, ODOM, WIND, WRENCH,
                                   answer_reset, ns_to_stamp, parameter_value, parse_reset,
                                   screen_state, state_of)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
 
 # The control period the models step by comes from the simulator's rates, declared under the
 # simulator's names so one parameter file can serve both nodes.
@@ -90,7 +90,7 @@ class DisturbanceNode(Node):
                                                   raw=True)
         # The reset service appears only once the simulator is connected both ways: the
         # simulator publishes an episode's first state once, and waits for our answer to it.
-        self._match_timer = self.create_timer(0.02, self._offer_reset)
+        self._match_timer = wall_timer(self, 0.02, self._offer_reset)
         self.get_logger().info(f'disturbance ready: {self._describe()}')
 
     def _offer_reset(self) -> None:

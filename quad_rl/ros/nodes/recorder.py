@@ -29,7 +29,7 @@ from quad_rl.bags.writer import BagWriter
 from quad_rl.config import ConfigError, field, require
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import LATCHED_QOS, RECORDER_MATCHED
-from quad_rl.ros.runtime import run_node
+from quad_rl.ros.runtime import run_node, wall_timer
 
 
 @dataclasses.dataclass
@@ -146,13 +146,13 @@ class RecorderNode(Node):
         except (BagError, OSError) as exc:
             raise ConfigError(f'cannot record to {self.path}: {exc}') from None
         self._pending: dict[str, tuple[str, float, list]] = {}
-        self.create_timer(min(self.cfg.flush_period_s, 0.1), self._add_pending)
-        self.create_timer(self.cfg.flush_period_s, self._flush)
+        wall_timer(self, min(self.cfg.flush_period_s, 0.1), self._add_pending)
+        wall_timer(self, self.cfg.flush_period_s, self._flush)
         # Who is recorded, latched: a graph can wait for the recorder before it starts, since a
         # recorder that matches a publisher late misses what came before (as ros2 bag does).
         self._matched_pub = self.create_publisher(String, RECORDER_MATCHED, LATCHED_QOS)
         self._matched: dict[str, int] | None = None
-        self.create_timer(0.05, self._publish_matched)
+        wall_timer(self, 0.05, self._publish_matched)
         self.get_logger().info(f'recording {len(topics)} topics of namespaces '
                                f'{self.cfg.namespaces} to {self.path}')
 

@@ -56,7 +56,7 @@ from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, ODOM, REWARD,
                                   REWARD_DESCRIPTION, REWARD_RESET, answer_reset, parse_reset,
                                   reward_encoder, reward_record, screen_state)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
 
 
 @dataclasses.dataclass
@@ -123,7 +123,7 @@ class RewardNode(Node):
         self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
                                                   raw=True)
         self._reset_service = None
-        self._match_timer = self.create_timer(0.02, self._offer_reset)
+        self._match_timer = wall_timer(self, 0.02, self._offer_reset)
         self._publish_description()
         log = self.get_logger()
         log.info(f'reward ready: {mode_summary(self.cfg, self.node_cfg)}')

@@ -37,6 +37,8 @@ class SimulatorNodeConfig:
     odom_subscribers: int = field(0, 'At an episode start, wait (up to 2 s) until odom has '
                                   'this many matched subscribers, e.g. 2: the controller and '
                                   'an observer whose discovery of us may finish first.')
+    publish_clock: bool = field(True, 'Publish sim time on /clock. A graph has one clock: with '
+                                'several simulators (--n-envs), only /quad_0 publishes it.')
 
     def validate(self) -> None:
         require(isinstance(self.odom_subscribers, int) and self.odom_subscribers >= 0,
@@ -77,7 +79,8 @@ class SimulatorNode(Node):
 
         self._odom_pub = self.create_publisher(Odometry, ODOM, LOOP_QOS)
         self._rotor_pub = self.create_publisher(JointState, ROTOR_SPEED, LOOP_QOS)
-        self._clock_pub = self.create_publisher(Clock, CLOCK, LOOP_QOS)
+        self._clock_pub = (self.create_publisher(Clock, CLOCK, LOOP_QOS)
+                           if self.node_cfg.publish_clock else None)
         self._episode_pub = self.create_publisher(String, EPISODE, LOOP_QOS)
         self._resets = 0
         self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_QOS, raw=True)
@@ -228,8 +231,9 @@ class SimulatorNode(Node):
         now = self._now()
         self._odom_pub.publish(encode_state(self._odom, now, state))
         self._rotor_pub.publish(self._rotor.encode(now, (state.rotor_rpm * RPM_TO_RAD_S).tolist()))
-        self._clock_msg.clock = ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
-        self._clock_pub.publish(self._clock_msg)
+        if self._clock_pub is not None:
+            self._clock_msg.clock = ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
+            self._clock_pub.publish(self._clock_msg)
 
     def destroy_node(self):
         self.sim.close()
