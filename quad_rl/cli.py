@@ -139,6 +139,8 @@ def _report(args) -> int:
 
     out = Path(args.out) if args.out else Path('runs') / 'report' / Path(args.bag).name
     result = write_report(args.bag, out, episode_figures=args.episode_figures)
+    for line in result['warnings']:
+        print(f'quad-rl report: warning: not in the bag: {line}', file=sys.stderr)
     print(f'{len(result["rows"])} episode(s); wrote {len(result["files"])} files to {out}')
     return 0
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_rl.bags.index import describe_missed
 from quad_rl.bags.reader import Bag
 from quad_rl.bags.topics import BagError, split_topic
 from quad_rl.files import write_atomically
@@ -144,7 +145,8 @@ def _fmt(value) -> str:
     return '' if value is None else str(value)
 
 
-def write_summary(rows: list[dict], out: Path, bag_path: Path) -> None:
+def write_summary(rows: list[dict], out: Path, bag_path: Path,
+                  warnings: list[str] = ()) -> None:
     keys = list(dict.fromkeys(k for r in rows for k in r))
     numeric = [k for k in keys if all(isinstance(r.get(k), (int, float)) and
                                       not isinstance(r.get(k), bool) for r in rows)
@@ -172,6 +174,8 @@ def write_summary(rows: list[dict], out: Path, bag_path: Path) -> None:
              '| ' + ' | '.join(shown) + ' |', '|' + '---|' * len(shown)]
     for r in rows + [overall]:
         lines.append('| ' + ' | '.join(_fmt(r.get(k)) for k in shown) + ' |')
+    if warnings:
+        lines += [''] + [f'**Not in the bag:** {w}' for w in warnings]
     write_atomically(out / 'summary.md', lambda tmp: Path(tmp).write_text(
         '\n'.join(lines) + '\n'))
 
@@ -272,7 +276,8 @@ def plot_episode(g: GraphData, w: dict, path: Path) -> None:
 
 
 def write_report(bag_path: Path | str, out: Path | str, episode_figures: int = 10) -> dict:
-    """Figures and summary of one bag into ``out``; returns {'rows': ..., 'files': ...}."""
+    """Figures and summary of one bag into ``out``; returns {'rows': ..., 'files': ...,
+    'warnings': what the bag says it missed, one line per namespace}."""
     out = Path(out)
     with Bag(bag_path) as bag:
         graphs = load(bag)
@@ -280,13 +285,14 @@ def write_report(bag_path: Path | str, out: Path | str, episode_figures: int = 1
             raise BagError(f'{bag.path} holds no odom or reward messages to report on')
         windows = _windows(bag, graphs)
         path = bag.path
+        warnings = describe_missed(bag.missed())
     rows = episode_rows(graphs, windows)
     files = [out / 'summary.csv', out / 'summary.md', out / 'overview.png']
-    write_summary(rows, out, path)
+    write_summary(rows, out, path, warnings)
     plot_overview(graphs, windows, out / 'overview.png')
     for w in windows[:episode_figures]:
         ns = w['namespace'].strip('/').replace('/', '_')
         name = f'episode_{ns + "_" if ns else ""}{w["episode"]}.png'
         plot_episode(graphs[w['namespace']], w, out / name)
         files.append(out / name)
-    return {'rows': rows, 'files': files}
+    return {'rows': rows, 'files': files, 'warnings': warnings}

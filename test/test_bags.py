@@ -3,6 +3,7 @@ kill -9 and signal shutdown, and one-line errors for bags that are not bags."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -314,6 +315,33 @@ def test_a_signal_finalizes_the_bag_with_a_complete_index(rclpy_context, ros_env
     assert summary.chunk_indexes
     with Bag(tmp_path / 'sig', repair=False) as bag:
         assert bag.reader.message_count == 50
+
+
+def test_the_index_says_which_episodes_and_states_a_late_recorder_missed():
+    from quad_rl.bags.index import EpisodeIndex, describe_missed
+    store = typestore()
+    String = store.types['std_msgs/msg/String']
+    dt = 33_333_333
+
+    def start(episode, tick):
+        return bytes(store.serialize_cdr(String(data=json.dumps(
+            {'episode': episode, 'start_stamp_ns': tick * dt})), 'std_msgs/msg/String'))
+    index, whole = EpisodeIndex(), EpisodeIndex()
+    # Episodes of 10 states, the start at ticks 1, 11, 21, 31; the recorder joins at tick 15
+    # (the end of episode 1 and nothing of episode 0) and loses ticks 25 and 26.
+    for i in index, whole:
+        for ep in range(4):
+            if i is whole or ep >= 2:
+                i.observe('/q/episode', (10 * ep + 1) * dt, start(ep, 10 * ep + 1))
+        for tick in range(1, 41):
+            if i is whole or (tick >= 15 and tick not in (25, 26)):
+                i.observe('/q/odom', tick * dt, b'')
+    assert whole.missed() == {}
+    assert index.missed() == {'/q': {'episodes': [0, 1], 'states_outside_episodes': 6,
+                                     'states_missing': 2}}
+    assert describe_missed(index.missed())[0].startswith(
+        '/q: the start of episode(s) 0..1 was not recorded; 6 state(s) recorded before the '
+        'first recorded episode start are in no episode; 2 state(s) are missing')
 
 
 def test_bag_error_for_a_missing_folder(tmp_path):

@@ -1,7 +1,8 @@
-"""Parameters set at runtime over each node's set_parameters service (what ``ros2 param set``
-calls), on one running graph of node processes: an accepted change applies as documented
-(simulator: next reset, controller: next episode, disturbance: next reset), a refused one comes
-back with a reason naming it and changes nothing, and no node dies."""
+"""One running graph of node processes, all on sim time, as a user pokes at it: parameters set
+over each node's set_parameters service (what ``ros2 param set`` calls) -- an accepted change
+applies as documented (simulator: next reset, controller: next episode, disturbance: next
+reset), a refused one comes back with a reason naming it and changes nothing, no node dies --
+and a recorder that joins late, which says what it missed."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from std_msgs.msg import String  # noqa: E402
 from quad_rl.processes import node_processes  # noqa: E402
 from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
 from quad_rl.ros.protocol import LOOP_QOS, parameter  # noqa: E402
-from waits import wait_for  # noqa: E402
+from waits import recorded_counts, wait_for  # noqa: E402
 
 # Every node on sim time: their timers (waiting for peers, flushing the bag) are wall time
 # all the same, so the graph starts before /clock does.
@@ -171,6 +172,30 @@ def test_accepted_changes_apply_as_documented_and_no_node_dies(graph):
         assert proc.poll() is None, graph.log(f'{node}.log')
     flown = len(graph.odom)
     wait_for(lambda: len(graph.odom) > flown + 30, 10, 'the graph still flies')
+
+
+def test_a_recorder_that_joins_late_says_what_it_missed(graph, tmp_path, capsys):
+    from quad_rl.bags.reader import Bag
+    from quad_rl.cli import main
+    wait_for(lambda: len(graph.episodes) >= 3, 20, 'three episodes before the recorder')
+    cmd = [str(node_executable('recorder'))] + params_args(overrides={
+        'namespaces': f"['{graph.ns}']", 'out_dir': str(tmp_path), 'name': 'late',
+        'flush_period_s': 0.2})
+    with node_processes([cmd], graph.env, tmp_path):
+        wait_for(lambda: recorded_counts(tmp_path / 'late')[f'{graph.ns}/odom'] > 60, 30,
+                 'the late recorder records', lambda: (tmp_path / 'recorder.log').read_text())
+    with Bag(tmp_path / 'late') as bag:
+        first = bag.episodes()[0]['episode']
+        missed = bag.missed()[graph.ns]
+    assert first >= 3 and missed['episodes'] == list(range(first))
+    assert missed['states_missing'] == 0  # it joined late, and lost nothing after that
+    line = (f'not in the bag: {graph.ns}: the start of episode(s) 0..{first - 1} was not '
+            'recorded')
+    assert line in (tmp_path / 'recorder.log').read_text()
+    assert main(['report', str(tmp_path / 'late'), '--out', str(tmp_path / 'report'),
+                 '--episode-figures', '0']) == 0
+    assert f'quad-rl report: warning: {line}' in capsys.readouterr().err
+    assert line.partition(': ')[2] in (tmp_path / 'report' / 'summary.md').read_text()
 
 
 def test_no_node_overwrites_an_attribute_of_rclpy_node(rclpy_context):

@@ -12,6 +12,8 @@ from quad_rl.bags.topics import BagError, split_topic, string_data
 
 EPISODES_KEY = 'quad_rl.episodes'
 """The ``custom_data`` key of the index in metadata.yaml."""
+MISSED_KEY = 'quad_rl.missed'
+"""The ``custom_data`` key of what the recorder missed (:meth:`EpisodeIndex.missed`)."""
 
 
 class EpisodeIndex:
@@ -73,6 +75,47 @@ class EpisodeIndex:
                         entry['reason'] = record['reason']
                 out.append(entry)
         return out
+
+    def missed(self) -> dict[str, dict]:
+        """What is not in the bag, per namespace (only those with something missing):
+        ``episodes``, the episode numbers whose start record was not recorded (the
+        simulator counts them from 0); ``states_outside_episodes``, states recorded before
+        the first recorded start (in no index entry); ``states_missing``, states that sim
+        time says were published after the first recorded one and are not here (every state
+        is one control period after the one before it, across resets too; the period is
+        the smallest step between recorded states)."""
+        out = {}
+        for ns in sorted(set(self._starts) | set(self._states)):
+            numbers = {e['episode'] for e in self._starts.get(ns, [])}
+            states = sorted(set(self._states.get(ns, ())))
+            first = min((e['start_ns'] for e in self._starts.get(ns, [])), default=None)
+            steps = [b - a for a, b in zip(states, states[1:])]
+            dt = min(steps, default=0)
+            missed = {
+                'episodes': sorted(set(range(max(numbers) + 1)) - numbers) if numbers else [],
+                'states_outside_episodes': (len(states) if first is None
+                                            else bisect.bisect_left(states, first)),
+                'states_missing': sum(round(s / dt) - 1 for s in steps) if dt else 0}
+            if any(missed.values()):
+                out[ns] = missed
+        return out
+
+
+def describe_missed(missed: dict[str, dict]) -> list[str]:
+    """One line per namespace of :meth:`EpisodeIndex.missed`."""
+    lines = []
+    for ns, m in missed.items():
+        parts = []
+        if m['episodes']:
+            parts.append(f'the start of episode(s) {_ranges(m["episodes"])} was not recorded')
+        if m['states_outside_episodes']:
+            parts.append(f'{m["states_outside_episodes"]} state(s) recorded before the first '
+                         'recorded episode start are in no episode')
+        if m['states_missing']:
+            parts.append(f'{m["states_missing"]} state(s) are missing')
+        lines.append(f'{ns or "/"}: {"; ".join(parts)} (the recorder joined late or fell '
+                     'behind: a graph that waits for recorder/matched is recorded whole)')
+    return lines
 
 
 def select_episodes(episodes: list[dict], episode: int | None,

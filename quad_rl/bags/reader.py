@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Iterable
 
-from quad_rl.bags.index import EPISODES_KEY, EpisodeIndex
+from quad_rl.bags.index import EPISODES_KEY, MISSED_KEY, EpisodeIndex
 from quad_rl.bags.repair import reindex
 from quad_rl.bags.topics import BagError, split_topic, typestore
 
@@ -52,9 +52,16 @@ class Bag:
 
     def episodes(self) -> list[dict]:
         """The episode index: from metadata, or rebuilt from the ``episode`` topic."""
-        if EPISODES_KEY in self.custom_data:
+        return self._from_metadata(EPISODES_KEY, EpisodeIndex.entries)
+
+    def missed(self) -> dict[str, dict]:
+        """What the recorder did not record (:meth:`EpisodeIndex.missed`), per namespace."""
+        return self._from_metadata(MISSED_KEY, EpisodeIndex.missed)
+
+    def _from_metadata(self, key: str, rebuild):
+        if key in self.custom_data:
             try:
-                return json.loads(self.custom_data[EPISODES_KEY])
+                return json.loads(self.custom_data[key])
             except ValueError:
                 pass
         index = EpisodeIndex()
@@ -62,7 +69,7 @@ class Bag:
                   if split_topic(c.topic)[1] in ('episode', 'odom', 'rotor_cmd')]
         for c, stamp, data in self._iter(wanted):
             index.observe(c.topic, stamp, data)
-        return index.entries()
+        return rebuild(index)
 
     def _iter(self, connections, start=None, stop=None):
         try:

@@ -10,7 +10,7 @@ from io import StringIO
 from pathlib import Path
 from typing import Iterable
 
-from quad_rl.bags.index import EPISODES_KEY, EpisodeIndex
+from quad_rl.bags.index import EPISODES_KEY, MISSED_KEY, EpisodeIndex
 from quad_rl.bags.topics import BagError, typestore
 from quad_rl.files import write_atomically
 
@@ -55,6 +55,7 @@ def bag_metadata(files: list[dict], connections: Iterable, counts: dict[str, int
                for d in counted), default=0)
     custom = dict(custom_data)
     custom[EPISODES_KEY] = json.dumps(episodes.entries())
+    custom[MISSED_KEY] = json.dumps(episodes.missed())
     return {'version': 9, 'storage_identifier': 'mcap',
             'relative_file_paths': [d['path'] for d in files],
             'duration': {'nanoseconds': end - start},

@@ -25,6 +25,7 @@ from std_msgs.msg import String
 from quad_rl.bags.topics import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES,
                                  BagError, default_bag_name, episode_record_stamp_ns,
                                  header_stamp_ns, string_data)
+from quad_rl.bags.index import describe_missed
 from quad_rl.bags.writer import BagWriter
 from quad_rl.config import ConfigError, field, require
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
@@ -208,9 +209,11 @@ class RecorderNode(Node):
             writer.close()
             episodes = len(writer.episodes.entries())
             # The context may be gone (SIGINT): a plain logger still prints.
-            rclpy.logging.get_logger('recorder').info(
-                f'wrote {sum(writer.counts.values())} messages, {episodes} episode(s) to '
-                f'{writer.path}')
+            log = rclpy.logging.get_logger('recorder')
+            log.info(f'wrote {sum(writer.counts.values())} messages, {episodes} episode(s) to '
+                     f'{writer.path}')
+            for line in describe_missed(writer.episodes.missed()):
+                log.warning(f'not in the bag: {line}')
         return super().destroy_node()
 
 
