@@ -63,15 +63,21 @@ def _fly(args) -> int:
     return 0
 
 
-def _train(args) -> int:
+def train_config(args):
+    """The checked TrainConfig of ``quad-rl train``: --config (default: the recipe of --algo)
+    with the options over it."""
     from quad_rl.paths import config_dir
-    from quad_rl.processes import NodeLost, apply_ros_environment
     from quad_rl.train_config import load_train_config
+    return load_train_config(args.config or config_dir() / RECIPES[args.algo or 'ppo'],
+                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
+                              'total_timesteps': args.steps, 'n_envs': args.n_envs})
+
+
+def _train(args) -> int:
+    from quad_rl.processes import NodeLost, apply_ros_environment
     from quad_rl.training import request_stop, run_dir_for, train
 
-    cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml',
-                            {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
-                             'total_timesteps': args.steps, 'n_envs': args.n_envs})
+    cfg = train_config(args)
     if cfg.graph != 'in-process':  # an external graph is found where the user started it
         apply_ros_environment(choose_domain=cfg.graph != 'external', announce='quad-rl train')
     # Ctrl-C and SIGTERM ask the run to stop (checkpoint written, nodes stopped); the handler
@@ -110,6 +116,12 @@ def _train(args) -> int:
     return 0
 
 
+def _info(args) -> int:
+    from quad_rl.bags.info import bag_info
+    print(bag_info(args.bag))
+    return 0
+
+
 def _eval(args) -> int:
     from quad_rl.evaluation import evaluate, plot_evaluation
     from quad_rl.train_config import load_train_config
@@ -145,27 +157,50 @@ def _report(args) -> int:
     return 0
 
 
+# The shipped recipe of each algorithm: what `quad-rl train --algo X` trains without --config.
+RECIPES = {'ppo': 'train_hover.yaml', 'sac': 'train_sac.yaml', 'a2c': 'train_a2c.yaml'}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version('quad_rl')
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return 'unknown (not installed)'
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='quad-rl', description=__doc__)
+    parser.add_argument('--version', action='version', version=f'quad-rl {_version()}')
     sub = parser.add_subparsers(dest='command', required=True)
     fly = sub.add_parser('fly', help='fly the PID controller against the simulator over '
                          'ROS 2 topics and plot the flight')
     fly.add_argument('--composed', action='store_true',
                      help='run both nodes in this process on one executor')
-    fly.add_argument('--episodes', type=int, default=1)
-    fly.add_argument('--seed', type=int, default=0)
+    fly.add_argument('--episodes', type=int, default=1,
+                     help='episodes to fly (default 1; 0 = until Ctrl-C)')
+    fly.add_argument('--seed', type=int, default=0,
+                     help='run seed: episode i starts from episode_seed(seed, i) (default 0)')
     fly.add_argument('--config-dir', help='folder with simulator.yaml and controller.yaml '
                      '(default: the installed config)')
     fly.add_argument('--out', default='runs/fly', help='output folder (default: runs/fly)')
     fly.set_defaults(func=_fly)
     tr = sub.add_parser('train', help='train PPO, SAC or A2C on the hover task')
-    tr.add_argument('--config', help='training YAML (default: the installed '
-                    'config/train_hover.yaml)')
-    tr.add_argument('--algo', choices=['ppo', 'sac', 'a2c'])
-    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes', 'external'])
-    tr.add_argument('--steps', type=int, help='total timesteps')
-    tr.add_argument('--n-envs', type=int)
-    tr.add_argument('--seed', type=int)
+    tr.add_argument('--config', help='training YAML (default: the installed recipe of --algo: '
+                    'config/train_hover.yaml for PPO, train_sac.yaml, train_a2c.yaml)')
+    tr.add_argument('--algo', choices=list(RECIPES),
+                    help="algorithm; without --config it also picks that algorithm's recipe "
+                    '(default: the config\'s, ppo for the default recipe)')
+    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes', 'external'],
+                    help='where the envs run: in-process (no ROS), composed (the nodes in '
+                    'this process, over real topics), processes (the node executables) or '
+                    "external (nodes already running; keeps the environment's ROS_DOMAIN_ID) "
+                    "(default: the config's)")
+    tr.add_argument('--steps', type=int, help="total timesteps (default: the config's)")
+    tr.add_argument('--n-envs', type=int, help='parallel envs; over the graph each drives its '
+                    "own /quad_i simulator and reward node (default: the config's)")
+    tr.add_argument('--seed', type=int, help='seed of Python, NumPy, torch and the envs, 0 to '
+                    "2**32 - 1 (default: the config's)")
     tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
     tr.add_argument('--resume', help='a run folder to continue from its latest checkpoint')
     tr.add_argument('--no-record', action='store_true',
@@ -173,11 +208,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_train)
     ev = sub.add_parser('eval', help='evaluate a trained policy on held-out seeds')
     ev.add_argument('run', help='run folder written by quad-rl train')
-    ev.add_argument('--episodes', type=int, default=20)
-    ev.add_argument('--first-seed', type=int, default=10000)
+    ev.add_argument('--episodes', type=int, default=20,
+                    help='held-out episodes to fly (default 20)')
+    ev.add_argument('--first-seed', type=int, default=10000,
+                    help='seed of the first of them, the others count on (default 10000)')
     ev.set_defaults(func=_eval)
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
-    bench.add_argument('--steps', type=int, default=3000)
+    bench.add_argument('--steps', type=int, default=3000,
+                       help='control steps per case (default 3000)')
     bench.set_defaults(func=_bench)
     rep = sub.add_parser('report', help='figures and a CSV/Markdown summary of a bag')
     rep.add_argument('bag', help='bag folder written by the recorder')
@@ -185,6 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument('--episode-figures', type=int, default=10,
                      help='one figure for each of the first N episodes (default 10)')
     rep.set_defaults(func=_report)
+    info = sub.add_parser('info', help='what a bag holds: duration, topics with types and '
+                          'counts, episodes with outcome (like ros2 bag info)')
+    info.add_argument('bag', help='bag folder (or its .mcap file)')
+    info.set_defaults(func=_info)
     sub.add_parser('experiment', add_help=False, help="run one of the paper's studies "
                    '(see quad-rl experiment --help)')
     sub.add_parser('replay', add_help=False, help='publish a bag back onto its topics '
@@ -205,7 +247,7 @@ def main(argv=None) -> int:
         return experiment_main(argv[1:], vec_env_factory=make_vec_env)
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
-        return replay_main(argv[1:])
+        return replay_main(argv[1:], prog='quad-rl replay')
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

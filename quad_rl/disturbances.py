@@ -10,7 +10,6 @@ import math
 from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
-import scipy.linalg
 
 from quad_rl.config import (ConfigError, field, from_mapping, require, require_finite,
                             require_non_negative, require_positive, require_vector)
@@ -464,12 +463,19 @@ def arma_coefficients(config: ArmaWindConfig, dt_s: float) -> tuple[np.ndarray, 
     return np.asarray(ar, dtype=float), np.asarray(config.ma, dtype=float)
 
 
+def _lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The stationary covariance X = a X a^T + q; SciPy is imported only here, when an ARMA
+    model is built (0.2 s that every command's --help and every node start would pay)."""
+    from scipy.linalg import solve_discrete_lyapunov
+    return solve_discrete_lyapunov(a, q)
+
+
 def arma_unit_variance(ar: np.ndarray, ma: np.ndarray) -> float:
     """Stationary variance of an ARMA process driven by unit-variance white noise."""
     a, b, c, _ = _arma_state_space(ar, ma)
     if a.size == 0:
         return 1.0
-    cov = scipy.linalg.solve_discrete_lyapunov(a, b @ b.T)
+    cov = _lyapunov(a, b @ b.T)
     return float((c @ cov @ c.T).item()) + 1.0
 
 
@@ -510,7 +516,7 @@ class ArmaWind(DisturbanceModel):
         self.mean_mps = np.asarray(config.mean_mps, dtype=float)
         self.constant_mps = self.mean_mps * (1.0 - float(np.sum(self.ar)))
         if self._a.size:
-            cov = scipy.linalg.solve_discrete_lyapunov(self._a, self._b @ self._b.T)
+            cov = _lyapunov(self._a, self._b @ self._b.T)
             values, vectors = np.linalg.eigh(cov)
             # A symmetric square root, since the stationary covariance can be singular.
             self._stationary_root = vectors * np.sqrt(np.clip(values, 0.0, None))

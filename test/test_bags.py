@@ -104,7 +104,7 @@ def test_a_bag_cut_mid_chunk_reindexes_up_to_the_last_complete_chunk(tmp_path):
 
 
 @pytest.mark.parametrize('kind', ['empty', 'foreign', 'truncated', 'missing', 'no-metadata'])
-@pytest.mark.parametrize('command', ['report', 'replay'])
+@pytest.mark.parametrize('command', ['report', 'replay', 'info'])
 def test_a_bad_bag_is_a_one_line_error_with_status_2(tmp_path, ros_env, kind, command):
     folder = tmp_path / 'bag'
     if kind == 'truncated':

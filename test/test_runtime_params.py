@@ -7,6 +7,7 @@ and a recorder that joins late, which says what it missed."""
 from __future__ import annotations
 
 import json
+import re
 import threading
 import uuid
 
@@ -185,8 +186,10 @@ def test_a_recorder_that_joins_late_says_what_it_missed(graph, tmp_path, capsys)
         wait_for(lambda: recorded_counts(tmp_path / 'late')[f'{graph.ns}/odom'] > 60, 30,
                  'the late recorder records', lambda: (tmp_path / 'recorder.log').read_text())
     with Bag(tmp_path / 'late') as bag:
-        first = bag.episodes()[0]['episode']
+        episodes = bag.episodes()
+        first = episodes[0]['episode']
         missed = bag.missed()[graph.ns]
+        counts = {c.topic: (c.msgtype, c.msgcount) for c in bag.connections}
     assert first >= 3 and missed['episodes'] == list(range(first))
     assert missed['states_missing'] == 0  # it joined late, and lost nothing after that
     line = (f'not in the bag: {graph.ns}: the start of episode(s) 0..{first - 1} was not '
@@ -196,6 +199,14 @@ def test_a_recorder_that_joins_late_says_what_it_missed(graph, tmp_path, capsys)
                  '--episode-figures', '0']) == 0
     assert f'quad-rl report: warning: {line}' in capsys.readouterr().err
     assert line.partition(': ')[2] in (tmp_path / 'report' / 'summary.md').read_text()
+    # quad-rl info, as ros2 bag info: every topic with its type and count, the episodes.
+    assert main(['info', str(tmp_path / 'late')]) == 0
+    info = capsys.readouterr().out
+    assert f'Not in the bag:    {line.partition(": ")[2]}' in info
+    assert f'Episodes:          {len(episodes)}' in info
+    for topic, (msgtype, count) in counts.items():
+        assert re.search(rf'^  {re.escape(topic)} +{msgtype}  {count}$', info, re.M), topic
+    assert f'{graph.ns} episode {first}: ' in info
 
 
 def test_no_node_overwrites_an_attribute_of_rclpy_node(rclpy_context):

@@ -101,10 +101,10 @@ class EpisodeIndex:
         return out
 
 
-def describe_missed(missed: dict[str, dict]) -> list[str]:
-    """One line per namespace of :meth:`EpisodeIndex.missed`."""
+def describe_missed(missed: dict[str, dict] | None) -> list[str]:
+    """One line per namespace of :meth:`EpisodeIndex.missed` (none when it is unknown)."""
     lines = []
-    for ns, m in missed.items():
+    for ns, m in (missed or {}).items():
         parts = []
         if m['episodes']:
             parts.append(f'the start of episode(s) {_ranges(m["episodes"])} was not recorded')

@@ -39,8 +39,12 @@ class Bag:
             self.reader.open()
         except Exception as exc:  # rosbags raises many kinds for foreign or cut files
             raise BagError(f'{folder} is not a readable bag ({_first_line(exc)})') from None
-        custom = getattr(self.reader.readers[0], 'custom_data', None) or {}
+        # metadata.yaml's custom_data (the episode index): this rosbags keeps it in its
+        # storage's metadata; missed, the index was rebuilt from every state (seconds).
+        metadata = getattr(getattr(self.reader.readers[0], 'storage', None), 'metadata', None)
+        custom = getattr(metadata, 'custom', None) or {}
         self.custom_data = dict(custom)
+        self._index: EpisodeIndex | None = None  # rebuilt from the messages when needed
 
     @property
     def connections(self):
@@ -54,8 +58,12 @@ class Bag:
         """The episode index: from metadata, or rebuilt from the ``episode`` topic."""
         return self._from_metadata(EPISODES_KEY, EpisodeIndex.entries)
 
-    def missed(self) -> dict[str, dict]:
-        """What the recorder did not record (:meth:`EpisodeIndex.missed`), per namespace."""
+    def missed(self) -> dict[str, dict] | None:
+        """What the recorder did not record (:meth:`EpisodeIndex.missed`), per namespace;
+        None for a bag whose metadata has the episode index but not this (a recorder from
+        before it was counted: rebuilding it would read every state)."""
+        if MISSED_KEY not in self.custom_data and EPISODES_KEY in self.custom_data:
+            return None
         return self._from_metadata(MISSED_KEY, EpisodeIndex.missed)
 
     def _from_metadata(self, key: str, rebuild):
@@ -64,12 +72,13 @@ class Bag:
                 return json.loads(self.custom_data[key])
             except ValueError:
                 pass
-        index = EpisodeIndex()
-        wanted = [c for c in self.reader.connections
-                  if split_topic(c.topic)[1] in ('episode', 'odom', 'rotor_cmd')]
-        for c, stamp, data in self._iter(wanted):
-            index.observe(c.topic, stamp, data)
-        return rebuild(index)
+        if self._index is None:
+            self._index = EpisodeIndex()
+            wanted = [c for c in self.reader.connections
+                      if split_topic(c.topic)[1] in ('episode', 'odom', 'rotor_cmd')]
+            for c, stamp, data in self._iter(wanted):
+                self._index.observe(c.topic, stamp, data)
+        return rebuild(self._index)
 
     def _iter(self, connections, start=None, stop=None):
         try:

@@ -9,8 +9,6 @@ import sys
 from pathlib import Path
 
 from quad_rl.config import ConfigError, require
-from quad_rl.experiments.plan import load_experiment, plan, shipped_names
-from quad_rl.experiments.runner import RUN_DOMAINS, run_experiment, run_job
 
 
 def main(argv=None, vec_env_factory=None) -> int:
@@ -31,6 +29,9 @@ def main(argv=None, vec_env_factory=None) -> int:
                         help='list the runs and what is left, run nothing')
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
+    # Only now: the grid's modules import torch and the simulator (--help must not wait).
+    from quad_rl.experiments.plan import load_experiment, plan, shipped_names
+    from quad_rl.experiments.runner import RUN_DOMAINS, run_experiment, run_job
     if args.job:
         return run_job(Path(args.job), vec_env_factory)
     try:

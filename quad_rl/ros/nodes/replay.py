@@ -14,8 +14,8 @@ from quad_rl.bags.topics import BagError
 from quad_rl.config import ConfigError
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='replay', description=__doc__)
+def build_parser(prog: str = 'replay') -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__)
     parser.add_argument('bag', help='bag folder (or its .mcap file)')
     parser.add_argument('--rate', type=float, default=1.0,
                         help='bag seconds per wall second (default 1: sim time in real time)')
@@ -122,14 +122,16 @@ def replay(args, node) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = 'replay') -> int:
+    argv = list(sys.argv if argv is None else ['replay', *argv])
+    ours = argv
+    if '--ros-args' in argv:  # rclpy only then: --help must not wait for it
+        from rclpy.utilities import remove_ros_args
+        ours = remove_ros_args(argv)
+    args = build_parser(prog).parse_args(ours[1:])
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
-    from rclpy.utilities import remove_ros_args
-
-    argv = list(sys.argv if argv is None else ['replay', *argv])
-    args = build_parser().parse_args(remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
     node = Node('replay')
     status = 0
