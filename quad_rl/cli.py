@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.config import ConfigError, load_ros_yaml, split_params
+from quad_rl.config import ConfigError, load_ros_yaml, require, split_params
 
 
 def make_vec_env(cfg, log_dir: Path):
@@ -38,6 +38,7 @@ def _fly(args) -> int:
     from quad_rl.ros.nodes.controller import EpisodeConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
 
+    require(args.episodes >= 1, 'episodes', args.episodes, 'an integer >= 1')
     config = Path(args.config_dir or config_dir())
     sim_params = load_ros_yaml(config / 'simulator.yaml', 'simulator')
     ctrl_params = load_ros_yaml(config / 'controller.yaml', 'controller')
@@ -178,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument('--composed', action='store_true',
                      help='run both nodes in this process on one executor')
     fly.add_argument('--episodes', type=int, default=1,
-                     help='episodes to fly (default 1; 0 = until Ctrl-C)')
+                     help='episodes to fly, >= 1 (default 1)')
     fly.add_argument('--seed', type=int, default=0,
                      help='run seed: episode i starts from episode_seed(seed, i) (default 0)')
     fly.add_argument('--config-dir', help='folder with simulator.yaml and controller.yaml '

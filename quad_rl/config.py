@@ -23,12 +23,18 @@ class ConfigError(ValueError):
     expected range."""
 
 
-def field(default: Any, doc: str, **kwargs: Any) -> Any:
-    """A dataclass field with a description (used for ROS parameter descriptors and --help)."""
+def field(default: Any, doc: str, low: float | None = None, high: float | None = None,
+          **kwargs: Any) -> Any:
+    """A dataclass field with a description and, for a number, the inclusive range its
+    ``validate()`` holds it to (``low``/``high``), both for the ROS parameter descriptors
+    (``ros2 param describe``) and --help. ``validate()`` stays the check and the message."""
+    metadata = {'doc': doc}
+    if low is not None or high is not None:
+        metadata['range'] = (low, high)
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default),
-                                 metadata={'doc': doc}, **kwargs)
-    return dataclasses.field(default=default, metadata={'doc': doc}, **kwargs)
+                                 metadata=metadata, **kwargs)
+    return dataclasses.field(default=default, metadata=metadata, **kwargs)
 
 
 def doc_of(cls: type, name: str) -> str:

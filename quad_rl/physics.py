@@ -48,8 +48,10 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 class SimConfig:
     """Simulator parameters, CF2X constants as in gym-pybullet-drones (docs/design.md §8)."""
 
-    pyb_freq_hz: int = field(240, 'Physics (PyBullet) step frequency, Hz.')
-    ctrl_freq_hz: int = field(30, 'Control frequency, Hz; must divide pyb_freq_hz.')
+    pyb_freq_hz: int = field(240, low=1,
+                             doc='Physics (PyBullet) step frequency, Hz.')
+    ctrl_freq_hz: int = field(30, low=1,
+                              doc='Control frequency, Hz; must divide pyb_freq_hz.')
     mass_kg: float = field(0.027, 'Vehicle mass, kg.')
     arm_m: float = field(0.0397, 'Distance from the centre of mass to each rotor, m.')
     ixx_kg_m2: float = field(1.4e-5, 'Moment of inertia about body x, kg m^2.')
@@ -60,22 +62,28 @@ class SimConfig:
     thrust_to_weight: float = field(2.25, 'Maximum thrust over weight; sets max_rpm.')
     prop_radius_m: float = field(0.0231348, 'Propeller radius, m (ground effect).')
     gravity_mps2: float = field(9.8, 'Gravitational acceleration, m/s^2.')
-    kd_xy: float = field(9.1785e-7, 'Drag coefficient along body x and y, kg/rad.')
-    kd_z: float = field(10.311e-7, 'Drag coefficient along body z, kg/rad.')
-    ground_effect_coeff: float = field(11.36859, 'Ground-effect gain G_L (paper Eq. 14).')
+    kd_xy: float = field(9.1785e-7, low=0.0,
+                         doc='Drag coefficient along body x and y, kg/rad.')
+    kd_z: float = field(10.311e-7, low=0.0,
+                        doc='Drag coefficient along body z, kg/rad.')
+    ground_effect_coeff: float = field(11.36859, low=0.0,
+                                       doc='Ground-effect gain G_L (paper Eq. 14).')
     ground_effect_min_height_m: float = field(0.0378, 'Rotor heights are clipped to at least '
                                               'this in the ground-effect formula, m.')
     drag: bool = field(True, 'Apply rotor drag against the airspeed (v - wind).')
     ground_effect: bool = field(True, 'Apply ground effect near the floor.')
-    motor_time_constant_s: float = field(0.0, 'First-order motor lag time constant, s '
-                                         '(0 = rotors reach the commanded speed at once).')
+    motor_time_constant_s: float = field(0.0, low=0.0,
+                                         doc='First-order motor lag time constant, s (0 = rotors '
+                                             'reach the commanded speed at once).')
     collision_radius_m: float = field(0.06, 'Radius of the collision cylinder, m.')
     collision_height_m: float = field(0.025, 'Height of the collision cylinder, m.')
     initial_position_m: list = field([0.0, 0.0, 0.1], 'Initial position (ENU, world), m.')
-    initial_position_noise_m: float = field(0.0, 'Half-width of the uniform random offset '
-                                            'added to each initial position axis, m.')
-    initial_rpy_noise_rad: float = field(0.0, 'Half-width of the uniform random initial roll, '
-                                         'pitch and yaw, rad.')
+    initial_position_noise_m: float = field(0.0, low=0.0,
+                                            doc='Half-width of the uniform random offset added to '
+                                                'each initial position axis, m.')
+    initial_rpy_noise_rad: float = field(0.0, low=0.0,
+                                         doc='Half-width of the uniform random initial roll, '
+                                             'pitch and yaw, rad.')
 
     def validate(self) -> None:
         for name in ('mass_kg', 'arm_m', 'ixx_kg_m2', 'iyy_kg_m2', 'izz_kg_m2', 'kf', 'km',

@@ -50,7 +50,8 @@ class RewardConfig:
                                  'to [0, integral_clip], m*s')
     q_min: float = field(-10.0, 'lower clip of every Q value, of D_t and of the reward '
                          '(upper bound is 2), dimensionless')
-    heads: int = field(4, 'attention heads (frozen/learned modes)')
+    heads: int = field(4, low=1, high=64,
+                       doc='attention heads (frozen/learned modes)')
     embed_dim: int = field(16, 'token embedding size d, a multiple of heads')
     seed: int = field(0, 'seed of the attention weights and of the learned-mode minibatches')
     consensus_init: bool = field(True, 'after seeded init, set the output projection in closed '
@@ -58,7 +59,8 @@ class RewardConfig:
                                  'the Q values (false: PyTorch default init only)')
     softmin_temperature: float = field(0.5, 'softmin temperature tau in softmax(-Q/tau), '
                                        'dimensionless (smaller: more weight on the worst)')
-    single_pid_index: int = field(0, 'evaluator used by single_pid mode, 0..4')
+    single_pid_index: int = field(0, low=0, high=4,
+                                  doc='evaluator used by single_pid mode, 0..4')
     learning_rate: float = field(1e-3, 'Adam learning rate of learned mode')
     learned_discount: float = field(0.9, 'discount g of the return-to-go target of learned '
                                     'mode, per step; 0 regresses onto D_t itself')

@@ -7,6 +7,7 @@ and a recorder that joins late, which says what it missed."""
 from __future__ import annotations
 
 import json
+import math
 import re
 import threading
 import uuid
@@ -17,7 +18,7 @@ pytest.importorskip('rclpy')
 
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import parameter_value_to_python  # noqa: E402
@@ -127,6 +128,7 @@ REFUSED = [
     ('simulator', 'ctrl_freq_hz', 7, ['pyb_freq_hz', 'ctrl_freq_hz']),
     ('simulator', 'initial_position_m', 'high', ['initial_position_m', 'high']),
     ('simulator', 'wait_for_disturbance', True, ['read-only', 'wait_for_disturbance']),
+    ('simulator', 'kd_xy', -1.0, ['kd_xy', 'range']),  # by its descriptor's range
     ('simulator', 'mas_kg', 0.03, ['undeclared']),  # rclpy's reason, which omits the name
     ('controller', 'kp_force', [0.4, -1.0, 1.25], ['kp_force', '>= 0']),
     ('controller', 'episode_steps', 10, ['read-only', 'episode_steps']),
@@ -148,6 +150,30 @@ def test_a_refused_change_says_why_and_changes_nothing(graph, node, name, value,
     if before is not None:
         assert graph.get(node, name) == before
     assert graph.procs[node].poll() is None, graph.log(f'{node}.log')
+
+
+# (node, parameter, read-only, range) as the describe service (ros2 param describe) shows them
+DESCRIBED = [
+    ('simulator', 'kd_xy', False, (0.0, math.inf)),
+    ('simulator', 'mass_kg', False, None),
+    ('simulator', 'wait_for_disturbance', True, None),
+    ('controller', 'episode_steps', True, (1, 2**63 - 1)),
+    ('controller', 'kp_force', False, None),
+    ('reward', 'single_pid_index', True, (0, 4)),
+    ('recorder', 'qos_depth', True, (1, 2**63 - 1)),
+]
+
+
+@pytest.mark.parametrize('node, name, read_only, bounds', DESCRIBED,
+                         ids=[f'{n}.{p}' for n, p, *_ in DESCRIBED])
+def test_the_describe_service_shows_description_read_only_and_range(graph, node, name,
+                                                                    read_only, bounds):
+    descriptor, = graph.call(node, 'describe_parameters', DescribeParameters,
+                             DescribeParameters.Request(names=[name])).descriptors
+    ranges = list(descriptor.integer_range) + list(descriptor.floating_point_range)
+    assert descriptor.name == name and descriptor.description
+    assert descriptor.read_only == read_only
+    assert [(r.from_value, r.to_value) for r in ranges] == ([bounds] if bounds else [])
 
 
 def test_accepted_changes_apply_as_documented_and_no_node_dies(graph):

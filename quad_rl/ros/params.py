@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Iterable, TypeVar
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 
 from quad_rl.config import (ConfigError, from_mapping, node_name_matches,
@@ -13,6 +16,7 @@ from quad_rl.config import (ConfigError, from_mapping, node_name_matches,
 from quad_rl.disturbance_params import ROS_OWN_PARAMETERS
 
 C = TypeVar('C')
+INT64 = 2**63 - 1
 
 
 def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
@@ -27,9 +31,25 @@ def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
     for f in dataclasses.fields(cls):
         if names is not None and f.name not in names:
             continue
+        value = getattr(default, f.name)
         descriptor = ParameterDescriptor(description=f.metadata.get('doc', ''),
                                          dynamic_typing=True, read_only=read_only)
-        param = node.declare_parameter(f.name, getattr(default, f.name), descriptor)
+        low, high = f.metadata.get('range', (None, None))
+        if isinstance(value, int) and not isinstance(value, bool) and 'range' in f.metadata:
+            descriptor.integer_range = [IntegerRange(
+                from_value=-INT64 - 1 if low is None else low,
+                to_value=INT64 if high is None else high, step=0)]
+        elif isinstance(value, float) and 'range' in f.metadata:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=-math.inf if low is None else low,
+                to_value=math.inf if high is None else high, step=0.0)]
+        try:
+            param = node.declare_parameter(f.name, value, descriptor)
+        except InvalidParameterValueException:  # a given value outside the range
+            given = _plain(node._parameter_overrides[f.name].value)
+            from_mapping(cls, {f.name: given}, where=node.get_name())  # says why, one line
+            raise ConfigError(f'{f.name}={given!r} is invalid: expected a value in '
+                              f'[{low}, {high}]') from None
         values[f.name] = _plain(param.value)
     return from_mapping(cls, values, where=node.get_name())
 

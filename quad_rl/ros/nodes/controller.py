@@ -30,16 +30,20 @@ VEHICLE_PARAMS = ('mass_kg', 'kf', 'gravity_mps2', 'pyb_freq_hz', 'ctrl_freq_hz'
 class EpisodeConfig:
     """How the controller drives episodes."""
 
-    episodes: int = field(1, 'Episodes to fly, then exit (0 = fly forever).')
-    episode_steps: int = field(240, 'Control steps per episode (240 = 8 s at 30 Hz).')
-    seed: int = field(0, 'Run seed; episode i resets the simulator with seed + i.')
+    episodes: int = field(1, low=0,
+                          doc='Episodes to fly, then exit (0 = fly forever).')
+    episode_steps: int = field(240, low=1,
+                               doc='Control steps per episode (240 = 8 s at 30 Hz).')
+    seed: int = field(0, low=0,
+                      doc='Run seed; episode i resets the simulator with seed + i.')
     peer_timeout_s: float = field(10.0, 'How long to wait for the simulator to appear, s.')
     reset_disturbance: bool = field(False, 'Also reset the disturbance node '
                                     '(disturbance/reset) at each episode start.')
     reset_reward: bool = field(False, 'Also reset the reward node (reward/reset) at each '
                                'episode start.')
-    command_subscribers: int = field(1, 'Start only once rotor_cmd has this many matched '
-                                     'subscribers (2 = the simulator and a recorder).')
+    command_subscribers: int = field(1, low=1,
+                                     doc='Start only once rotor_cmd has this many matched '
+                                         'subscribers (2 = the simulator and a recorder).')
     policy_run: str = field('', 'A run folder of quad-rl train: fly its trained policy '
                             'instead of the PID controller (empty = PID).')
 

@@ -44,14 +44,18 @@ class RecorderConfig:
     out_dir: str = field('bags', 'Folder that receives the bag folder.')
     name: str = field('', 'Bag folder name (empty = rosbag2_<date>-<time>).')
     compression: str = field('zstd', 'MCAP chunk compression: none or zstd.')
-    split_size_mb: float = field(0.0, 'Start a new .mcap file past this size, MB (0 = never).')
-    split_duration_s: float = field(0.0, 'Start a new .mcap file after this much bag (sim) '
-                                    'time, s (0 = never).')
-    chunk_kb: int = field(256, 'Close and flush an MCAP chunk at this size, KiB.')
+    split_size_mb: float = field(0.0, low=0.0,
+                                 doc='Start a new .mcap file past this size, MB (0 = never).')
+    split_duration_s: float = field(0.0, low=0.0,
+                                    doc='Start a new .mcap file after this much bag (sim) '
+                                        'time, s (0 = never).')
+    chunk_kb: int = field(256, low=1,
+                          doc='Close and flush an MCAP chunk at this size, KiB.')
     flush_period_s: float = field(1.0, 'Close and flush the open chunk this often (wall '
                                   'time), s: the most a kill -9 loses.')
-    qos_depth: int = field(1000, 'Subscription history depth, so a burst is not overwritten '
-                           'before it is written.')
+    qos_depth: int = field(1000, low=1,
+                           doc='Subscription history depth, so a burst is not overwritten '
+                               'before it is written.')
 
     def validate(self) -> None:
         require(all(isinstance(n, str) for n in self.namespaces) and self.namespaces,

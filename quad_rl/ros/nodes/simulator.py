@@ -34,9 +34,10 @@ class SimulatorNodeConfig:
 
     wait_for_disturbance: bool = field(False, 'Step only once disturbance/wrench and '
                                        'disturbance/wind stamped for the step have arrived.')
-    odom_subscribers: int = field(0, 'At an episode start, wait (up to 2 s) until odom has '
-                                  'this many matched subscribers, e.g. 2: the controller and '
-                                  'an observer whose discovery of us may finish first.')
+    odom_subscribers: int = field(0, low=0,
+                                  doc='At an episode start, wait (up to 2 s) until odom has this '
+                                      'many matched subscribers, e.g. 2: the controller and an '
+                                      'observer whose discovery of us may finish first.')
     publish_clock: bool = field(True, 'Publish sim time on /clock. A graph has one clock: with '
                                 'several simulators (--n-envs), only /quad_0 publishes it.')
 
