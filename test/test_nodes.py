@@ -129,6 +129,19 @@ def test_a_namespaced_node_exits_2_on_a_bad_value_in_its_file_and_warns_of_a_bar
         proc.communicate(timeout=10)
     assert "section 'simulator' does not apply to /quad_0/simulator" in line
     assert '/**/simulator' in line
+    # A file with a section per namespace is not warned of: one of them applies.
+    (tmp_path / 'each.yaml').write_text('/quad_1/simulator: {ros__parameters: {drag: true}}\n'
+                                        '/quad_0/simulator: {ros__parameters: {drag: true}}\n')
+    proc = subprocess.Popen([str(node_executable('simulator')), '--ros-args', '--params-file',
+                             str(tmp_path / 'each.yaml'), '-r', '__ns:=/quad_0'], env=ros_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = [next(proc.stderr)]  # "simulator ready"; a warning would come right after it
+        time.sleep(0.5)
+    finally:
+        proc.terminate()
+        lines += proc.communicate(timeout=10)[1].splitlines()
+    assert 'simulator ready' in lines[0] and not any('WARN' in line for line in lines), lines
 
 
 def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):

@@ -95,22 +95,22 @@ def runtime_parameters(node: Node, classes: Iterable[type], apply) -> None:
 
 
 def warn_unmatched_sections(node: Node, argv: list[str]) -> None:
-    """One warning per section of a ``--params-file`` named after this node that rcl does not
-    apply to it: ``simulator:`` is ``/simulator`` only, so the file would be ignored in a
-    namespace without a word. (Files rcl cannot read never get here: rcl refuses them.)"""
+    """A warning for a ``--params-file`` with sections named after this node none of which
+    rcl applies to it: ``simulator:`` is ``/simulator`` only, so under a namespace the file
+    would be ignored without a word. (A file with a section for each namespace is fine: one
+    of them applies. Files rcl cannot read never get here: rcl refuses them.)"""
     full = node.get_fully_qualified_name()
     files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
     for path in files:
         try:
-            keys = list(read_yaml_mapping(path, 'parameter file'))
+            keys = [str(key) for key in read_yaml_mapping(path, 'parameter file')]
         except ConfigError:
             continue
-        for key in keys:
-            if (str(key).rstrip('/').rpartition('/')[2] == node.get_name()
-                    and not node_name_matches(str(key), full)):
-                node.get_logger().warning(
-                    f'{path}: section {key!r} does not apply to {full} (rcl matches full node '
-                    f'names): name it /**/{node.get_name()} to reach every namespace')
+        named = [key for key in keys if key.rstrip('/').rpartition('/')[2] == node.get_name()]
+        if named and not any(node_name_matches(key, full) for key in keys):
+            node.get_logger().warning(
+                f'{path}: section {named[0]!r} does not apply to {full} (rcl matches full node '
+                f'names): name it /**/{node.get_name()} to reach every namespace')
 
 
 def _plain(value):
