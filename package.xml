@@ -35,6 +35,7 @@
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-ray-pip</exec_depend>  <!-- the experiments ray backend -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-flake8</test_depend>

@@ -3,9 +3,11 @@ every shipped study end to end at its tiny budget over the graph."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +17,8 @@ from scipy import stats
 
 from quad_rl.config import ConfigError, merge
 from quad_rl.experiments.plan import load_experiment, plan
-from quad_rl.experiments.results import mean_ci
+from quad_rl.experiments.results import contrasts, verdict
+from quad_rl.stats import holm, mean_ci, wilson
 from quad_rl.training import EpisodeLog, read_episode_log
 from waits import wait_for
 
@@ -78,6 +81,65 @@ def test_mean_ci_is_the_student_t_interval():
     assert np.isnan(mean_ci([3.0])[1]) and mean_ci([])[2] == 0
 
 
+def test_the_wilson_interval_is_statsmodels():
+    from statsmodels.stats.proportion import proportion_confint
+    for k, n in [(0, 5), (1, 5), (5, 5), (3, 20), (17, 40), (0, 1)]:
+        assert wilson(k, n) == pytest.approx(proportion_confint(k, n, method='wilson'),
+                                             abs=1e-12)
+    lo, hi = wilson(0, 5)  # never the collapsed 0.00 ± 0.00 of the normal interval
+    assert lo == pytest.approx(0.0, abs=1e-15) and hi > 0.4
+    assert np.isnan(wilson(0, 0)).all()
+
+
+def test_holm_against_a_worked_example():
+    # p sorted: 0.005 (x4 = 0.02), 0.01 (x3 = 0.03), 0.03 (x2 = 0.06), 0.04 (x1 = 0.04, held
+    # at 0.06 by the step-down's monotonicity)
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    from statsmodels.stats.multitest import multipletests
+    p = np.random.default_rng(0).uniform(0, 0.2, 9)
+    assert holm(p) == pytest.approx(multipletests(p, method='holm')[1])
+    out = holm([0.02, float('nan'), 0.5])  # a contrast without a test does not count
+    assert out[0] == pytest.approx(0.04) and np.isnan(out[1]) and out[2] == pytest.approx(0.5)
+
+
+def test_verdicts_read_the_adjusted_p_and_the_direction():
+    assert verdict('less', 0.1, 0.3, 0.01) == 'holds'
+    assert verdict('less', 0.3, 0.1, 0.01) == 'contradicted'
+    assert verdict('greater', 0.3, 0.1, 0.01) == 'holds'
+    assert verdict('less', 0.1, 0.3, 0.05) == 'not shown'
+    assert verdict('less', 0.1, 0.3, float('nan')) == 'not shown'
+
+
+def test_contrasts_are_welch_tests_over_the_finished_seeds(tmp_path):
+    exp = load_experiment(_write(tmp_path, {
+        **GOOD, 'axes': {'reward': [{'name': n, 'train': {'reward': {'mode': m}}}
+                                    for n, m in (('env', 'env'), ('mean', 'mean_pid'))]},
+        'budgets': {'reduced': {'steps': 100, 'seeds': 4, 'eval_episodes': 2}},
+        'contrasts': [{'name': 'mean_closer', 'a': {'reward': 'mean'}, 'b': {'reward': 'env'}},
+                      {'name': 'env_closer', 'a': {'reward': 'env'}, 'b': {'reward': 'mean'}},
+                      {'name': 'rpm', 'a': {'reward': 'mean'}, 'b': {'reward': 'env'},
+                       'metric': 'rotor_rpm'}]}))
+    runs = plan(exp, 'reduced', tmp_path / 'out')
+    distances = {'env': [0.30, 0.35, 0.28, 0.33], 'mean': [0.10, 0.12, 0.09, 0.11]}
+    for run in runs[:-1]:  # the last seed of 'mean' did not finish
+        name = run.variant[0].name
+        run.directory.mkdir(parents=True)
+        summary = {'mean_distance_last_5s_m': distances[name][run.seed], 'crashes': 0,
+                   'crash_rate': 0.0, 'mean_rotor_rpm': 14000.0 + run.seed}
+        (run.directory / 'result.json').write_text(json.dumps(
+            {'train_steps': 100, 'train_wall_s': 1.0, 'train_steps_per_s': 100.0,
+             'conditions': {'none': summary}}))
+    rows = {r['contrast']: r for r in contrasts(exp, runs, {})}
+    t, p = stats.ttest_ind(distances['mean'][:3], distances['env'], equal_var=False)
+    first = rows['mean_closer']
+    assert (first['n_a'], first['n_b']) == (3, 4)
+    assert first['t'] == pytest.approx(t) and first['p'] == pytest.approx(p)
+    # the two distance contrasts share the smallest p: Holm multiplies it by all three
+    assert first['p_holm'] == pytest.approx(3 * p)
+    assert first['verdict'] == 'holds' and rows['env_closer']['verdict'] == 'contradicted'
+    assert rows['rpm']['p'] > 0.05 and rows['rpm']['verdict'] == 'not shown'
+
+
 def _write(tmp_path, data) -> Path:
     path = tmp_path / 'exp.yaml'
     path.write_text(yaml.safe_dump(data))
@@ -99,6 +161,14 @@ GOOD = {'name': 'probe', 'axes': {'reward': [{'name': 'env', 'train': {'reward':
     ({'axes': {'reward': [{'name': 'x', 'train': {'algoo': 'ppo'}}]}}, 'algoo is not'),
     ({'axes': {'reward': [{'name': 'a b'}]}}, "name='a b'"),
     ({'colour': 'red'}, 'colour is not a known parameter'),
+    ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'pid'}}]},
+     "contrasts[0].b.reward='pid' is invalid: expected one of env"),
+    ({'contrasts': [{'name': 'c', 'a': {}, 'b': {'reward': 'env'}}]},
+     'contrasts[0].a={} is invalid: expected a level for each axis (reward)'),
+    ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'env'},
+                     'metric': 'speed'}]}, "metric='speed'"),
+    ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'env'},
+                     'condition': 'gale'}]}, "contrasts[0].condition='gale'"),
 ])
 def test_a_bad_experiment_config_is_one_line_naming_the_field(change, message, tmp_path):
     with pytest.raises(ConfigError) as err:
@@ -132,7 +202,7 @@ def _experiment(args, **kwargs):
 def _check_outputs(directory: Path, rows: int) -> None:
     lines = (directory / 'results.csv').read_text().splitlines()
     assert len(lines) == rows + 1
-    table = (directory / 'results.md').read_text()
+    table = (directory / 'results.md').read_text().split('## Contrasts')[0]
     assert table.count('\n| ') == rows + 1  # header and one line a row
     for figure in ('training.png', 'evaluation.png'):
         assert (directory / figure).read_bytes()[:4] == b'\x89PNG'
@@ -154,14 +224,33 @@ def test_each_study_runs_end_to_end_at_its_tiny_budget(ros_env, name, rows, tmp_
             assert condition['mean_rotor_rpm'] > 0
 
 
+# Small studies for the backends, over the composed graph at 256 steps a run: levels of the
+# learning rate, each with `seeds` seeds.
+def _small_study(levels: int, seeds: int) -> dict:
+    return {'name': 'small', 'base': 'train_hover.yaml',
+            'axes': {'lr': [{'name': f'lr{i}', 'train': {'hyperparameters': {
+                'learning_rate': 1.0e-4 * (i + 1)}}} for i in range(levels)]},
+            'evaluations': {'none': {}},
+            'budgets': {'tiny': {'steps': 256, 'seeds': seeds, 'eval_episodes': 1,
+                                 'train': {'n_envs': 1}}},
+            'default_budget': 'tiny'}
+
+
+def _job_processes(tmp_path) -> list[str]:
+    return [p for p in os.popen('ps -eo args').read().splitlines()
+            if '--job' in p and str(tmp_path) in p]
+
+
 @pytest.mark.slow
-def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, tmp_path):
-    args = ['fig5_6_learning_rates', '--budget', 'tiny', '--jobs', '1', '--out', str(tmp_path)]
-    runs = tmp_path / 'fig5_6_learning_rates' / 'tiny' / 'runs'
+@pytest.mark.parametrize('backend', ['local', 'ray'])
+def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, backend, tmp_path):
+    args = [str(_write(tmp_path, _small_study(2, 1))), '--jobs', '1', '--backend', backend,
+            '--out', str(tmp_path)]
+    runs = tmp_path / 'small' / 'tiny' / 'runs'
     proc = _experiment(args, env=ros_env)
     try:
-        wait_for(lambda: len(list(runs.glob('*/*/result.json'))) >= 2
-                 or proc.poll() is not None, 300, 'two runs did not finish')
+        wait_for(lambda: len(list(runs.glob('*/*/result.json'))) >= 1
+                 or proc.poll() is not None, 300, 'no run finished')
     except AssertionError:
         proc.kill()  # its runs die with it
         raise
@@ -170,20 +259,65 @@ def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, tmp_p
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out[-3000:]
     finished = {p: p.stat().st_mtime_ns for p in runs.glob('*/*/result.json')}
-    assert 2 <= len(finished) < 6, out[-3000:]
+    assert len(finished) == 1, out[-3000:]  # the second was in flight
     assert 'run the same command again' in out
-    # nothing of the interrupted runs is left running
-    assert not [p for p in os.popen('ps -eo args').read().splitlines()
-                if '--job' in p and str(tmp_path) in p]
+    assert not _job_processes(tmp_path)  # nothing of the interrupted runs is left running
 
     proc = _experiment(args, env=ros_env)
     out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, out[-3000:]
-    assert f'({len(finished)} already finished), {6 - len(finished)} to run' in out
-    assert out.count('  finished ') == 6 - len(finished)
+    assert '(1 already finished), 1 to run' in out and out.count('  finished ') == 1
     assert {p: p.stat().st_mtime_ns for p in finished} == finished  # not redone
-    assert len(list(runs.glob('*/*/result.json'))) == 6
-    _check_outputs(tmp_path / 'fig5_6_learning_rates' / 'tiny', 6)
+    assert len(list(runs.glob('*/*/result.json'))) == 2
+    _check_outputs(tmp_path / 'small' / 'tiny', 2)
+
+
+@pytest.fixture
+def ray_cluster(hosts, ros_env):
+    """A Ray cluster on two of the namespace hosts: the head on host 0, a worker node on host
+    1, one CPU each, with token authentication; yields its address and the environment to
+    run a driver with (on host 0, as a driver runs on a node of its cluster)."""
+    env = dict(ros_env, RAY_AUTH_MODE='token', RAY_USAGE_STATS_ENABLED='0')
+    ray = str(Path(sys.executable).parent / 'ray')
+    address = f'{hosts.addresses[0]}:6379'
+    for i, role in enumerate((['--head', '--port', '6379', '--include-dashboard', 'false'],
+                              ['--address', address])):
+        log = tempfile.TemporaryFile('w+')  # the hosts fixture ends what runs in the hosts
+        proc = subprocess.Popen(hosts.command(i, [
+            ray, 'start', '--block', '--num-cpus', '1', '--disable-usage-stats',
+            '--node-ip-address', hosts.addresses[i], *role]), env=env, stdout=log,
+            stderr=subprocess.STDOUT)
+
+        def started():
+            log.seek(0)
+            return 'Ray runtime started' in log.read() or proc.poll() is not None
+        wait_for(started, 60, f'ray start on host {i} did not start')
+        assert proc.poll() is None, (log.seek(0), log.read())[1][-2000:]
+    yield address, env
+
+
+@pytest.mark.slow
+def test_a_study_on_a_ray_cluster_gives_the_results_of_the_local_backend(
+        hosts, ray_cluster, ros_env, tmp_path):
+    address, env = ray_cluster
+    study = str(_write(tmp_path, _small_study(2, 1)))
+    proc = _experiment([study, '--jobs', '2', '--out', str(tmp_path / 'local')], env=ros_env)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out[-3000:]
+    proc = subprocess.Popen(hosts.command(0, [
+        sys.executable, '-m', 'quad_rl.cli', 'experiment', study, '--backend', 'ray',
+        '--address', address, '--out', str(tmp_path / 'ray')]), stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, env=env)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out[-3000:]
+    assert f'2 at a time on the Ray cluster at {address} (2 node(s)' in out
+    local, ray = ((tmp_path / side / 'small' / 'tiny' / 'results.csv').read_text()
+                  for side in ('local', 'ray'))
+    assert ray == local
+    # both hosts ran runs (one CPU each, two runs in flight)
+    nodes = {re.search(r'ray node \w+ \(([\d.]+)\)', log.read_text()).group(1)
+             for log in (tmp_path / 'ray').glob('small/tiny/runs/*/*/job.log')}
+    assert nodes == set(hosts.addresses[:2]), nodes
 
 
 def test_a_changed_config_does_not_reuse_old_runs(ros_env, tmp_path):

@@ -17,7 +17,8 @@ KEYS = {
     'gymnasium': 'python3-gymnasium-pip', 'stable_baselines3': 'python3-stable-baselines3-pip',
     'pybullet': 'python3-pybullet-pip', 'rosbags': 'python3-rosbags-pip',
     'mcap': 'python3-mcap-pip', 'mcap_ros2': 'python3-mcap-ros2-support-pip',
-    'statsmodels': 'python3-statsmodels-pip', 'pytest': 'python3-pytest',
+    'statsmodels': 'python3-statsmodels-pip', 'ray': 'python3-ray-pip',
+    'pytest': 'python3-pytest',
     'flake8': 'python3-flake8',
 }
 

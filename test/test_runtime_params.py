@@ -114,12 +114,17 @@ def graph(domain, tmp_path_factory):
 
 
 def x_after(graph, episodes: int) -> float:
-    """The largest |x| flown in the episodes that start after ``episodes`` more resets."""
+    """The largest |x| flown in the ``episodes`` episodes that start after the next reset."""
     first = len(graph.episodes) + 1  # the one in flight may have started before the change
     wait_for(lambda: len(graph.episodes) > first + episodes, 20, f'{episodes} more episodes')
-    start = graph.episodes[first]['start_stamp_ns']
+    start, end = (graph.episodes[i]['start_stamp_ns'] for i in (first, first + episodes))
+
+    def stamp(m) -> int:
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+    # odom is a topic of its own: its states may come after the next episode record.
+    wait_for(lambda: graph.odom and stamp(graph.odom[-1]) >= end, 10, 'their states')
     return max(abs(m.pose.pose.position.x) for m in list(graph.odom)
-               if m.header.stamp.sec * 10**9 + m.header.stamp.nanosec >= start)
+               if start <= stamp(m) < end)
 
 
 # (node, parameter, value, words the refusal's reason must hold)
