@@ -3,30 +3,53 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Iterable, TypeVar
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 
-from quad_rl.config import ConfigError, from_mapping
+from quad_rl.config import (ConfigError, from_mapping, node_name_matches,
+                            read_yaml_mapping)
 from quad_rl.disturbance_params import ROS_OWN_PARAMETERS
 
 C = TypeVar('C')
+INT64 = 2**63 - 1
 
 
-def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None) -> C:
+def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
+                   read_only: bool = False) -> C:
     """Declare one ROS parameter per dataclass field (or the ``only`` ones), with the field's
     docstring as description, and build the validated config from their values (parameter
-    files given with --params-file override the defaults). Raises a one-line ConfigError."""
+    files given with --params-file override the defaults). Raises a one-line ConfigError.
+    ``read_only``: values fixed at start; rclpy refuses a later change with a reason."""
     names = set(only) if only is not None else None
     default = cls()
     values = {}
     for f in dataclasses.fields(cls):
         if names is not None and f.name not in names:
             continue
+        value = getattr(default, f.name)
         descriptor = ParameterDescriptor(description=f.metadata.get('doc', ''),
-                                         dynamic_typing=True)
-        param = node.declare_parameter(f.name, getattr(default, f.name), descriptor)
+                                         dynamic_typing=True, read_only=read_only)
+        low, high = f.metadata.get('range', (None, None))
+        if isinstance(value, int) and not isinstance(value, bool) and 'range' in f.metadata:
+            descriptor.integer_range = [IntegerRange(
+                from_value=-INT64 - 1 if low is None else low,
+                to_value=INT64 if high is None else high, step=0)]
+        elif isinstance(value, float) and 'range' in f.metadata:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=-math.inf if low is None else low,
+                to_value=math.inf if high is None else high, step=0.0)]
+        try:
+            param = node.declare_parameter(f.name, value, descriptor)
+        except InvalidParameterValueException:  # a given value outside the range
+            given = _plain(node._parameter_overrides[f.name].value)
+            from_mapping(cls, {f.name: given}, where=node.get_name())  # says why, one line
+            raise ConfigError(f'{f.name}={given!r} is invalid: expected a value in '
+                              f'[{low}, {high}]') from None
         values[f.name] = _plain(param.value)
     return from_mapping(cls, values, where=node.get_name())
 
@@ -44,23 +67,50 @@ def reject_unknown_parameters(node: Node) -> None:
                           f'{", ".join(sorted(declared - set(ROS_OWN_PARAMETERS)))}')
 
 
-def validating_callback(node: Node, cls: type, current: object):
-    """A set-parameters callback that accepts a change only if the whole config stays valid;
-    the accepted config is handed to ``node.on_config_change`` if the node defines it."""
+def runtime_parameters(node: Node, classes: Iterable[type], apply) -> None:
+    """Accept a change of parameters of ``classes`` (over ``set_parameters``, as ``ros2 param
+    set`` calls it) only if every config it touches stays valid, and refuse it otherwise with
+    the one-line reason. The configs are built from the node's current values, so changes
+    accepted earlier but not yet applied are kept; ``apply`` gets ``{class: new config}`` of
+    the touched ones. Parameters declared ``read_only`` never get here: rclpy refuses them."""
+    classes = tuple(classes)
+
     def callback(params) -> SetParametersResult:
-        values = {f.name: getattr(current(), f.name) for f in dataclasses.fields(cls)
-                  if node.has_parameter(f.name)}
-        values.update({param.name: _plain(param.value) for param in params
-                       if param.name in values})
-        try:
-            cfg = from_mapping(cls, values, where=node.get_name())
-        except ConfigError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        handler = getattr(node, 'on_config_change', None)
-        if handler is not None:
-            handler(cfg)
+        given = {param.name: _plain(param.value) for param in params}
+        changed = {}
+        for cls in classes:
+            names = [f.name for f in dataclasses.fields(cls) if node.has_parameter(f.name)]
+            if not given.keys() & set(names):
+                continue
+            values = {name: given[name] if name in given
+                      else _plain(node.get_parameter(name).value) for name in names}
+            try:
+                changed[cls] = from_mapping(cls, values, where=node.get_name())
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if changed:
+            apply(changed)
         return SetParametersResult(successful=True)
-    return callback
+    node.add_on_set_parameters_callback(callback)
+
+
+def warn_unmatched_sections(node: Node, argv: list[str]) -> None:
+    """A warning for a ``--params-file`` with sections named after this node none of which
+    rcl applies to it: ``simulator:`` is ``/simulator`` only, so under a namespace the file
+    would be ignored without a word. (A file with a section for each namespace is fine: one
+    of them applies. Files rcl cannot read never get here: rcl refuses them.)"""
+    full = node.get_fully_qualified_name()
+    files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
+    for path in files:
+        try:
+            keys = [str(key) for key in read_yaml_mapping(path, 'parameter file')]
+        except ConfigError:
+            continue
+        named = [key for key in keys if key.rstrip('/').rpartition('/')[2] == node.get_name()]
+        if named and not any(node_name_matches(key, full) for key in keys):
+            node.get_logger().warning(
+                f'{path}: section {named[0]!r} does not apply to {full} (rcl matches full node '
+                f'names): name it /**/{node.get_name()} to reach every namespace')
 
 
 def _plain(value):

@@ -14,10 +14,10 @@ from quad_rl.config import field, require
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 from quad_rl.pilot import PolicyPilot
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
                                   state_of)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
 
 # A reset call with no answer after RESET_ANSWER_S s is made again, RESET_ATTEMPTS in all.
 RESET_ANSWER_S = 3.0
@@ -30,16 +30,20 @@ VEHICLE_PARAMS = ('mass_kg', 'kf', 'gravity_mps2', 'pyb_freq_hz', 'ctrl_freq_hz'
 class EpisodeConfig:
     """How the controller drives episodes."""
 
-    episodes: int = field(1, 'Episodes to fly, then exit (0 = fly forever).')
-    episode_steps: int = field(240, 'Control steps per episode (240 = 8 s at 30 Hz).')
-    seed: int = field(0, 'Run seed; episode i resets the simulator with seed + i.')
+    episodes: int = field(1, low=0,
+                          doc='Episodes to fly, then exit (0 = fly forever).')
+    episode_steps: int = field(240, low=1,
+                               doc='Control steps per episode (240 = 8 s at 30 Hz).')
+    seed: int = field(0, low=0,
+                      doc='Run seed; episode i resets the simulator with seed + i.')
     peer_timeout_s: float = field(10.0, 'How long to wait for the simulator to appear, s.')
     reset_disturbance: bool = field(False, 'Also reset the disturbance node '
                                     '(disturbance/reset) at each episode start.')
     reset_reward: bool = field(False, 'Also reset the reward node (reward/reset) at each '
                                'episode start.')
-    command_subscribers: int = field(1, 'Start only once rotor_cmd has this many matched '
-                                     'subscribers (2 = the simulator and a recorder).')
+    command_subscribers: int = field(1, low=1,
+                                     doc='Start only once rotor_cmd has this many matched '
+                                         'subscribers (2 = the simulator and a recorder).')
     policy_run: str = field('', 'A run folder of quad-rl train: fly its trained policy '
                             'instead of the PID controller (empty = PID).')
 
@@ -56,14 +60,17 @@ class ControllerNode(Node):
     """Waits until the simulator's odom, rotor_cmd and reset endpoints are matched, then for
     each episode: resets the controller, resets the peers and the simulator
     (:class:`LockstepClient`) and answers every new state on ``odom`` with a rotor command
-    stamped with that state's time."""
+    stamped with that state's time. Changes of the PID and vehicle parameters apply from the
+    next episode; the episode parameters are read-only."""
 
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
         self.pid_cfg = declare_config(self, PidConfig)
-        self.episode_cfg = declare_config(self, EpisodeConfig)
+        self.episode_cfg = declare_config(self, EpisodeConfig, read_only=True)
         self.vehicle = declare_config(self, SimConfig, only=VEHICLE_PARAMS)
         reject_unknown_parameters(self)
+        self._changed: dict = {}
+        runtime_parameters(self, [PidConfig, SimConfig], self._changed.update)
         if self.episode_cfg.policy_run:
             self.pilot = PolicyPilot(self.episode_cfg.policy_run)
             self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
@@ -84,7 +91,7 @@ class ControllerNode(Node):
                                      command_subscribers=self.episode_cfg.command_subscribers,
                                      answer_s=RESET_ANSWER_S, attempts=RESET_ATTEMPTS)
         self._started = time.monotonic()
-        self._peer_timer = self.create_timer(0.02, self._wait_for_peers)
+        self._peer_timer = wall_timer(self, 0.02, self._wait_for_peers)
 
     def _wait_for_peers(self) -> None:
         missing = self.client.missing()
@@ -101,6 +108,13 @@ class ControllerNode(Node):
 
     def _start_episode(self) -> None:
         wait_for_known_subscribers(self, (self.client.cmd_pub,))
+        if self._changed:  # gains, target or vehicle changed: a new PID from this episode
+            self.pid_cfg = self._changed.pop(PidConfig, self.pid_cfg)
+            self.vehicle = self._changed.pop(SimConfig, self.vehicle)
+            if not self.episode_cfg.policy_run:
+                self.pilot = CascadedPid(self.pid_cfg, self.vehicle)
+            self.get_logger().info(f'episode {self._episode}: parameters changed, target '
+                                   f'{self.pid_cfg.target_position_m} m')
         self.pilot.reset()
         self._steps = 0
         # Active before the simulator answers: its initial state may come first.

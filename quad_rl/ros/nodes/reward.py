@@ -44,7 +44,6 @@ from pathlib import Path
 import rclpy.logging
 import torch
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -57,7 +56,7 @@ from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, ODOM, REWARD,
                                   REWARD_DESCRIPTION, REWARD_RESET, answer_reset, parse_reset,
                                   reward_encoder, reward_record, screen_state)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
 
 
 @dataclasses.dataclass
@@ -105,12 +104,10 @@ class RewardNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('reward', **kwargs)
-        self.cfg = declare_config(self, RewardConfig)
-        self.node_cfg = declare_config(self, RewardNodeConfig)
+        # Read-only: a reward that changed mid-run would make one run's rewards incomparable.
+        self.cfg = declare_config(self, RewardConfig, read_only=True)
+        self.node_cfg = declare_config(self, RewardNodeConfig, read_only=True)
         reject_unknown_parameters(self)
-        self._fixed = {f.name for cls in (RewardConfig, RewardNodeConfig)
-                       for f in dataclasses.fields(cls)}
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.reward = MultiPidReward(self.cfg)
         self._weights_path = (Path(self.node_cfg.weights_path).expanduser()
                               if self.node_cfg.weights_path and self.cfg.mode == 'learned'
@@ -126,7 +123,7 @@ class RewardNode(Node):
         self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
                                                   raw=True)
         self._reset_service = None
-        self._match_timer = self.create_timer(0.02, self._offer_reset)
+        self._match_timer = wall_timer(self, 0.02, self._offer_reset)
         self._publish_description()
         log = self.get_logger()
         log.info(f'reward ready: {mode_summary(self.cfg, self.node_cfg)}')
@@ -137,14 +134,6 @@ class RewardNode(Node):
             log.info('weights_path is empty: the learned attention is not saved')
 
     # -- parameters and weights ------------------------------------------------------
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        fixed = [p.name for p in params if p.name in self._fixed]
-        if fixed:
-            return SetParametersResult(
-                successful=False, reason=f'{", ".join(fixed)} cannot change while the reward '
-                'node runs: restart it with the new value')
-        return SetParametersResult(successful=True)
 
     def _load_weights(self, path: Path) -> None:
         try:

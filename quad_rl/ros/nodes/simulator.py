@@ -19,7 +19,7 @@ from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
-from quad_rl.ros.params import declare_config, reject_unknown_parameters, validating_callback
+from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
 from quad_rl.ros import cdr
 from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS, ODOM,
                                   ROTOR_CMD, ROTOR_SPEED, SIM_RESET, START_FIELDS, WIND, WRENCH,
@@ -34,9 +34,12 @@ class SimulatorNodeConfig:
 
     wait_for_disturbance: bool = field(False, 'Step only once disturbance/wrench and '
                                        'disturbance/wind stamped for the step have arrived.')
-    odom_subscribers: int = field(0, 'At an episode start, wait (up to 2 s) until odom has '
-                                  'this many matched subscribers, e.g. 2: the controller and '
-                                  'an observer whose discovery of us may finish first.')
+    odom_subscribers: int = field(0, low=0,
+                                  doc='At an episode start, wait (up to 2 s) until odom has this '
+                                      'many matched subscribers, e.g. 2: the controller and an '
+                                      'observer whose discovery of us may finish first.')
+    publish_clock: bool = field(True, 'Publish sim time on /clock. A graph has one clock: with '
+                                'several simulators (--n-envs), only /quad_0 publishes it.')
 
     def validate(self) -> None:
         require(isinstance(self.odom_subscribers, int) and self.odom_subscribers >= 0,
@@ -64,11 +67,10 @@ class SimulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('simulator', **kwargs)
         self.cfg = declare_config(self, SimConfig)
-        self.node_cfg = declare_config(self, SimulatorNodeConfig)
+        self.node_cfg = declare_config(self, SimulatorNodeConfig, read_only=True)
         reject_unknown_parameters(self)
         self._pending_cfg: SimConfig | None = None
-        self.add_on_set_parameters_callback(validating_callback(self, SimConfig,
-                                                                lambda: self.cfg))
+        runtime_parameters(self, [SimConfig], self._on_config_change)
         self.sim = QuadrotorSim(self.cfg)
         self._tick = 0
         self._episode_started = False
@@ -78,7 +80,8 @@ class SimulatorNode(Node):
 
         self._odom_pub = self.create_publisher(Odometry, ODOM, LOOP_QOS)
         self._rotor_pub = self.create_publisher(JointState, ROTOR_SPEED, LOOP_QOS)
-        self._clock_pub = self.create_publisher(Clock, CLOCK, LOOP_QOS)
+        self._clock_pub = (self.create_publisher(Clock, CLOCK, LOOP_QOS)
+                           if self.node_cfg.publish_clock else None)
         self._episode_pub = self.create_publisher(String, EPISODE, LOOP_QOS)
         self._resets = 0
         self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_QOS, raw=True)
@@ -97,9 +100,23 @@ class SimulatorNode(Node):
             f'motor_time_constant_s={self.cfg.motor_time_constant_s}, '
             f'wait_for_disturbance={self.node_cfg.wait_for_disturbance}')
 
-    def on_config_change(self, cfg: SimConfig) -> None:
-        """Accepted parameter changes rebuild the simulator at the next reset."""
-        self._pending_cfg = cfg
+    def _on_config_change(self, changed: dict) -> None:
+        """Accepted changes of the physics rebuild the simulator at the next reset."""
+        self._pending_cfg = changed[SimConfig]
+
+    def _rebuild(self, cfg: SimConfig) -> None:
+        """A new simulator for changed parameters; sim time goes on from where it was (at a
+        new physics rate, from the first tick of that rate not before it)."""
+        old, now = dataclasses.asdict(self.cfg), self._now()
+        self.sim.close()
+        self.cfg, self._pending_cfg = cfg, None
+        self.sim = QuadrotorSim(cfg)
+        self._tick = self._first_tick_at(now)
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k}={v!r}' for k, v in dataclasses.asdict(cfg).items() if old[k] != v))
+
+    def _first_tick_at(self, ns: int) -> int:
+        return -(-ns * self.cfg.pyb_freq_hz // 1_000_000_000)
 
     def _now(self) -> int:
         """Sim time of the current state, ns."""
@@ -116,16 +133,13 @@ class SimulatorNode(Node):
         if 'episode' in kwargs:
             kwargs['seed'] = episode_seed(kwargs.get('seed', 0), kwargs.pop('episode'))
         if self._pending_cfg is not None:
-            self.sim.close()
-            self.cfg, self._pending_cfg = self._pending_cfg, None
-            self.sim = QuadrotorSim(self.cfg)
+            self._rebuild(self._pending_cfg)
         try:
             state = self.sim.reset(**kwargs)
         except (ConfigError, ValueError, TypeError) as exc:
             return answer_reset(self, response, exc)
         if 'after_stamp_ns' in graph:  # the first tick at or after it, then one period on
-            self._tick = max(self._tick, -(-graph['after_stamp_ns'] * self.cfg.pyb_freq_hz
-                                           // 1_000_000_000))
+            self._tick = max(self._tick, self._first_tick_at(graph['after_stamp_ns']))
         self._resets = graph.get('episode_number', self._resets)
         self._tick += self.cfg.substeps
         self._episode_started = True
@@ -218,8 +232,9 @@ class SimulatorNode(Node):
         now = self._now()
         self._odom_pub.publish(encode_state(self._odom, now, state))
         self._rotor_pub.publish(self._rotor.encode(now, (state.rotor_rpm * RPM_TO_RAD_S).tolist()))
-        self._clock_msg.clock = ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
-        self._clock_pub.publish(self._clock_msg)
+        if self._clock_pub is not None:
+            self._clock_msg.clock = ticks_to_stamp(self._tick, self.cfg.pyb_freq_hz)
+            self._clock_pub.publish(self._clock_msg)
 
     def destroy_node(self):
         self.sim.close()
