@@ -14,12 +14,15 @@ from typing import Callable
 
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from quad_rl.config import ConfigError, require
-from quad_rl.evaluation import fly_and_score, in_process_env
 from quad_rl.files import write_atomically
-from quad_rl.hover_env import HoverEnv, HoverTask
 from quad_rl.stats import wilson
-from quad_rl.train_config import TrainConfig, load_train_config
+
+if TYPE_CHECKING:  # the simulator and the learners are imported by what flies, not --help
+    from quad_rl.hover_env import HoverEnv
+    from quad_rl.train_config import TrainConfig
 
 # Start seeds of the table: disjoint from the training envs' seeds (seed + env index, under
 # 1000 in every shipped recipe and study), from the evaluation seeds (10000-10019, which
@@ -62,12 +65,15 @@ def _conditions() -> list[tuple[str, dict]]:
 CONDITIONS = _conditions()
 
 
-class RotorSpeedTask(HoverTask):
-    """The hover task whose action is the four rotor speeds in rad/s, as the PID computes
-    them: no scaling, so the simulator gets exactly the PID's command."""
+def rotor_speed_task(task):
+    """``task`` (a HoverTask) as one whose action is the four rotor speeds in rad/s, as the
+    PID computes them: no scaling, so the simulator gets exactly the PID's command."""
+    from quad_rl.hover_env import HoverTask
 
-    def rotor_speeds_rad_s(self, action) -> np.ndarray:
-        return np.asarray(action, dtype=float)
+    class RotorSpeedTask(HoverTask):
+        def rotor_speeds_rad_s(self, action) -> np.ndarray:
+            return np.asarray(action, dtype=float)
+    return RotorSpeedTask(task.cfg, task.sim_cfg)
 
 
 @dataclasses.dataclass
@@ -85,7 +91,8 @@ def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
     """The run's final policy in its own env, its VecNormalize statistics applied; named
     ``label`` (default: the run folder's name)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-    from quad_rl.train_config import algorithm_class
+    from quad_rl.evaluation import in_process_env
+    from quad_rl.train_config import algorithm_class, load_train_config
     require((run_dir / 'final.zip').is_file(), 'run', str(run_dir),
             'a training run folder with final.zip')
     cfg = load_train_config(run_dir / 'config.yaml')
@@ -108,14 +115,15 @@ def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
 def pid_flyer(cfg: TrainConfig) -> Flyer:
     """The cascaded PID on ``cfg``'s task and simulator: the same starts, physics,
     disturbances and episode ends as a policy of that config, its rotor speeds commanded as
-    they are (RotorSpeedTask)."""
+    they are (rotor_speed_task)."""
+    from quad_rl.evaluation import in_process_env
     from quad_rl.pid_control import CascadedPid, PidConfig
     task, sim, _ = cfg.configs()
     pid = CascadedPid(PidConfig(target_position_m=list(task.target_position_m)), sim)
 
     def make_env(disturbance: dict) -> HoverEnv:
         env = in_process_env(dataclasses.replace(cfg, disturbance=disturbance))
-        env.task = RotorSpeedTask(env.task.cfg, env.sim.cfg)
+        env.task = rotor_speed_task(env.task)
         return env
 
     return Flyer('pid', make_env, lambda env, obs: pid.compute(env.sim.state), pid.reset)
@@ -124,6 +132,7 @@ def pid_flyer(cfg: TrainConfig) -> Flyer:
 def fly_table(flyers: list[Flyer], seeds, progress: bool = True) -> list[dict]:
     """One row per flyer and condition (the cell's statistics)."""
     from tqdm import tqdm
+    from quad_rl.evaluation import fly_and_score
     rows = []
     bar = tqdm(total=len(flyers) * len(CONDITIONS), unit='cell', disable=not progress)
     try:
@@ -233,6 +242,7 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default='runs/robustness', help='output folder (default: '
                         'runs/robustness)')
     args = parser.parse_args(argv)
+    from quad_rl.train_config import TrainConfig, load_train_config
     try:
         require(args.runs or args.pid, 'runs', args.runs, 'at least one run folder or --pid')
         require(args.seeds > 0, 'seeds', args.seeds, 'an integer > 0')

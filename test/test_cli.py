@@ -16,10 +16,7 @@ from quad_rl.disturbance_cli import build_parser as disturbances_parser
 from quad_rl.paths import share_dir
 
 SUBCOMMANDS = ['fly', 'train', 'serve', 'eval', 'bench', 'report', 'info', 'experiment',
-               pytest.param('robustness', marks=pytest.mark.xfail(
-                   strict=True, reason='quad_rl/robustness.py subclasses HoverTask at import, '
-                   'so its parser comes after the simulator')),
-               'replay', 'disturbances']
+               'robustness', 'replay', 'disturbances']
 # What a --help must not wait for (seconds of imports between them).
 HEAVY = ('torch', 'stable_baselines3', 'pybullet', 'scipy', 'rclpy', 'matplotlib', 'rosbags')
 
