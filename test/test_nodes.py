@@ -154,12 +154,16 @@ def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):
     sim.create_subscription(Odometry, 'odom', states.append, LOOP_QOS)
     cmd_pub = sim.create_publisher(JointState, 'rotor_cmd', LOOP_QOS)
 
-    def wait_for(n: int) -> None:
-        """Until there are ``n`` states, for at most 5 s (also how long a state that must not
-        come is given)."""
-        deadline = time.monotonic() + 5
+    def wait_for(n: int, timeout_s: float = 5.0) -> None:
+        """Until there are ``n`` states, for at most ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
         while len(states) < n and time.monotonic() < deadline:
             spin([sim], context=rclpy_context, timeout_s=0.05)
+
+    def no_step() -> None:
+        """Give a state that must not come 1.5 s: a step answers in ~1 ms, and the good
+        command at the end shows the node was listening all along."""
+        wait_for(2, timeout_s=1.5)
 
     future = client_node.call_async(SetParameters.Request(parameters=[parameter('seed', 1)]))
     wait_for(1)
@@ -170,12 +174,12 @@ def test_simulator_rejects_bad_commands_and_keeps_stepping(rclpy_context):
         msg = rotor_message(np.zeros(4), stamp)
         msg.velocity = bad
         cmd_pub.publish(msg)
-        wait_for(2)
+        no_step()
         assert len(states) == 1, f'the command {bad} stepped'  # rejected: no step
     hover = np.full(4, SimConfig().hover_rpm * RPM_TO_RAD_S)
     early = rotor_message(hover, Time(sec=stamp.sec, nanosec=stamp.nanosec + 1))
     cmd_pub.publish(early)
-    wait_for(2)
+    no_step()
     assert len(states) == 1, 'the early command stepped'
     cmd_pub.publish(rotor_message(hover, stamp))
     wait_for(2)
