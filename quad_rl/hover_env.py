@@ -3,6 +3,7 @@ and parity twin of the env that runs over the ROS graph."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -43,6 +44,16 @@ class HoverTaskConfig:
         for name in ('bound_xy_m', 'bound_z_m', 'max_tilt_rad'):
             require_positive(name, getattr(self, name))
         require_non_negative('min_z_m', self.min_z_m)
+
+
+# The observation, in order: (name, size, meaning); the action history comes last.
+OBSERVATION_LAYOUT = (
+    ('position_error_m', 3, 'position minus target, world frame (ENU)'),
+    ('rpy_rad', 3, 'roll, pitch, yaw'),
+    ('velocity_mps', 3, 'linear velocity, world frame'),
+    ('angular_velocity_rad_s', 3, 'body rates, body frame (FLU)'),
+    ('action_history', None, 'the last action_history_steps actions, newest first, 4 each'),
+)
 
 
 class HoverTask:
@@ -97,7 +108,46 @@ class HoverTask:
                 'mean_rotor_rpm': float(np.mean(state.rotor_rpm))}
 
 
-class HoverEnv(gym.Env):
+class ReplayableEpisodes:
+    """What the in-process env and the graph env share to be resumed mid-episode: the record
+    of the episode in flight (the generator state its start was drawn from, its number, the
+    actions since) and its replay, which brings a fresh env to the same state to the bit
+    (physics, disturbances and rewards are deterministic functions of these)."""
+
+    np_random: np.random.Generator
+    task: HoverTask
+    _episode: int
+    _record: dict | None = None
+
+    def _begin_episode(self) -> tuple[np.ndarray, int]:
+        """The next episode's start and simulator seed, drawn in this order by every env (one
+        seed gives one start in all), and its record begun."""
+        self._record = {'rng': copy.deepcopy(self.np_random.bit_generator.state),
+                        'episode': self._episode, 'actions': []}
+        self._episode += 1
+        return self.task.start_position(self.np_random), int(self.np_random.integers(2**31))
+
+    def _record_action(self, action) -> None:
+        self._record['actions'].append(np.array(action, copy=True))
+
+    def episode_record(self) -> dict:
+        """The record of the episode in flight, for :meth:`replay_episode`."""
+        return copy.deepcopy(self._record)
+
+    def replay_episode(self, record: dict) -> np.ndarray:
+        """Start the recorded episode again and step its actions; returns the observation
+        they lead to (the one the recorded env had)."""
+        rng = np.random.Generator(np.random.PCG64())
+        rng.bit_generator.state = record['rng']
+        self.np_random = rng
+        self._episode = record['episode']
+        obs, _ = self.reset()
+        for action in record['actions']:
+            obs = self.step(action)[0]
+        return obs
+
+
+class HoverEnv(ReplayableEpisodes, gym.Env):
     """Gymnasium hover env on the in-process simulator. ``reset(seed)`` draws the start from
     the seed; the time limit gives ``truncated``, leaving the flight envelope ``terminated``.
     ``disturbance`` takes the disturbance node's parameters (config/disturbance.yaml form):
@@ -123,10 +173,8 @@ class HoverEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        start = self.task.start_position(self.np_random)
-        sim_seed = int(self.np_random.integers(2**31))
+        start, sim_seed = self._begin_episode()
         state = self.sim.reset(seed=sim_seed, position_m=start)
-        self._episode += 1
         if self.disturbance is not None:
             self.disturbance.reset(episode_seed(sim_seed, self._episode))
         self.task.reset()
@@ -136,6 +184,7 @@ class HoverEnv(gym.Env):
         return self.task.observe(state), self.task.info(state)
 
     def step(self, action):
+        self._record_action(action)
         if self.disturbance is not None:
             now = self.sim.state
             force, wind = self.disturbance.step(self._steps * self.sim.cfg.ctrl_dt_s,

@@ -32,7 +32,15 @@ class TrainConfig:
     n_envs: int = field(1, 'Parallel envs; over the graph each is a namespaced '
                         'simulator/reward pair (/quad_0, /quad_1, ...).')
     normalize: bool = field(True, 'VecNormalize observations and rewards.')
-    checkpoint_every_steps: int = field(25000, 'Atomic checkpoint period, steps.')
+    checkpoint_every_steps: int = field(25000, 'Atomic checkpoint period, steps: at the first '
+                                        'rollout boundary after each multiple, where a '
+                                        'resumed run continues bit for bit.')
+    save_replay_buffer: bool = field(True, 'Off-policy (SAC): write the replay buffer with '
+                                     'each checkpoint (checkpoints/latest_replay_buffer.pkl), '
+                                     'so a resumed run keeps it: 4 bytes x (2 observations + '
+                                     'action + 3) for each of buffer_size transitions, filled '
+                                     'or not; 124 MB for the SAC recipe (1 000 000 x 12 + 12 '
+                                     '+ 4 + 3 floats).')
     eval_seeds: list = field(list(range(10000, 10020)), 'Held-out evaluation seeds.')
     eval_every_steps: int = field(0, 'Evaluate the policy in process on eval_seeds every this '
                                   'many steps (0 = only at the end); a row of evals.csv each.')
@@ -116,6 +124,41 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
             'a mapping of TrainConfig fields (algo: ppo, ...)')
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return from_mapping(TrainConfig, data)
+
+
+# What `quad-rl train --resume RUN` may change from the run's own config.yaml (recorded in
+# RUN/resumes.yaml); a change to any other field would not continue the same run.
+RESUME_CHANGES = ('total_timesteps', 'graph')
+
+
+def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> tuple[TrainConfig, dict]:
+    """The stored config of a run to resume, with the ``overrides`` that are not None applied
+    if they are in RESUME_CHANGES (any other that differs is a ConfigError); returns it and the
+    changes, ``{field: [stored, new]}``."""
+    path = Path(run_dir) / 'config.yaml'
+    if not path.is_file():
+        raise ConfigError(f'--resume {run_dir} is not a run folder of quad-rl train: expected '
+                          f'it to hold config.yaml')
+    cfg = load_train_config(path)
+    changes = {}
+    for name, value in overrides.items():
+        if value is None or value == getattr(cfg, name):
+            continue
+        if name not in RESUME_CHANGES:
+            raise ConfigError(f'{name}={value!r} cannot change on --resume (the run has '
+                              f'{getattr(cfg, name)!r}): expected only '
+                              f'{" or ".join(RESUME_CHANGES)} to change')
+        changes[name] = [getattr(cfg, name), value]
+    cfg = load_train_config(path, {k: new for k, (_, new) in changes.items()})
+    return cfg, changes
+
+
+def record_resume(run_dir: Path, changes: dict) -> None:
+    """Append one entry to RUN/resumes.yaml: when the run was resumed and what changed."""
+    import time
+    entry = {'resumed_at': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'changes': changes}
+    with (Path(run_dir) / 'resumes.yaml').open('a') as f:
+        f.write(yaml.safe_dump([entry], sort_keys=False))
 
 
 def algorithm_class(name: str):

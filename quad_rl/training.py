@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import pickle
+import random
 import sys
 import threading
 import time
@@ -66,29 +68,77 @@ def save_atomically(model, vecnorm, directory: Path, name: str) -> Path:
     return target
 
 
+class Envs:
+    """A run's VecEnv stack, VecNormalize(VecMonitor(the factory's envs)), and what a checkpoint
+    needs beyond the model to continue exactly where it was: each env's episode in flight (a
+    record it replays, ``quad_rl.hover_env.ReplayableEpisodes``), the monitor's and the
+    normalization's running sums, and the Python, NumPy and torch generators."""
+
+    def __init__(self, base, monitor, vecnorm):
+        self.base, self.monitor, self.vecnorm = base, monitor, vecnorm
+        self.top = vecnorm if vecnorm is not None else monitor
+
+    @property
+    def replayable(self) -> bool:
+        return all(hasattr(e, 'replay_episode') for e in getattr(self.base, 'envs', [None]))
+
+    def resume_state(self, timesteps: int, episode_sums: np.ndarray) -> dict:
+        import torch
+        m = self.monitor
+        return {'timesteps': timesteps,
+                'episodes': [env.episode_record() for env in self.base.envs],
+                'monitor': (m.episode_returns.copy(), m.episode_lengths.copy(),
+                            m.episode_count),
+                'returns': None if self.vecnorm is None else self.vecnorm.returns.copy(),
+                'episode_sums': episode_sums.copy(),
+                'rng': (random.getstate(), np.random.get_state(), torch.get_rng_state())}
+
+    def restore(self, state: dict, model) -> None:
+        """Replay each env's episode in flight; it must come back to the observation the
+        model continues from. Then the sums and the generators, last."""
+        import torch
+        for i, (env, record) in enumerate(zip(self.base.envs, state['episodes'])):
+            obs = env.replay_episode(record)[None]
+            if self.vecnorm is not None:
+                obs = self.vecnorm.normalize_obs(obs)
+            if not np.array_equal(obs[0], model._last_obs[i]):
+                raise RuntimeError(f'env {i} did not come back to its checkpoint state on '
+                                   'resume: expected the same task, simulator and reward '
+                                   'configuration as the run that wrote it')
+        m = self.monitor
+        m.episode_returns, m.episode_lengths, m.episode_count = state['monitor']
+        if self.vecnorm is not None:
+            self.vecnorm.returns = state['returns']
+        random.setstate(state['rng'][0])
+        np.random.set_state(state['rng'][1])
+        torch.set_rng_state(state['rng'][2])
+
+
 class EpisodeLog:
     """Appends a row of EPISODE_COLUMNS to ``path`` for each finished training episode; on
     resuming, drops the rows written after the checkpoint it resumes from, so a curve never
     counts an episode twice."""
 
-    def __init__(self, path: Path, resumed_at: int, n_envs: int):
+    def __init__(self, path: Path, resumed_at: int, n_envs: int,
+                 sums: np.ndarray | None = None):
         rows = []
         if path.exists():
             lines = path.read_text().splitlines()[1:]
             rows = [r for r in lines if r and int(r.split(',')[0]) <= resumed_at]
         path.write_text(','.join(EPISODE_COLUMNS) + '\n' + ''.join(r + '\n' for r in rows))
         self._file = path.open('a')
-        self._sums = np.zeros((n_envs, 3))  # env_return, distance sum, steps
+        # env_return, distance sum, steps of each env's episode in flight (kept by a resume)
+        self.sums = np.zeros((n_envs, 3)) if sums is None else sums.copy()
 
     def add(self, env: int, info: dict, timesteps: int) -> None:
-        self._sums[env] += (info.get('env_reward', 0.0), info['distance_m'], 1)
+        self.sums[env] += (info.get('env_reward', 0.0), info['distance_m'], 1)
         if 'episode' in info:
-            env_return, distance, steps = self._sums[env]
+            env_return, distance, steps = self.sums[env]
             self._file.write(f'{timesteps},{env},{info["episode"]["l"]},'
                              f'{info["episode"]["r"]:.6g},{env_return:.6g},'
                              f'{distance / steps:.6g},{info["distance_m"]:.6g}\n')
             self._file.flush()
-            self._sums[env] = 0.0
+            self.sums[env] = 0.0
 
     def close(self) -> None:
         self._file.close()
@@ -138,6 +188,47 @@ class PeriodicEvaluation:
         self.env.close()
 
 
+RESUME_STATE = 'latest_resume.pkl'
+REPLAY_BUFFER = 'latest_replay_buffer.pkl'
+
+
+def write_checkpoint(directory: Path, model, envs: Envs, cfg: TrainConfig,
+                     episode_sums: np.ndarray | None = None) -> None:
+    """checkpoints/latest*: the model, its normalization, an off-policy replay buffer
+    (``save_replay_buffer``) and, given the episode log's sums at a point where the state is
+    whole (between rollouts), the resume state that continues the run bit for bit; without
+    them a resume starts fresh episodes."""
+    resume = directory / RESUME_STATE
+    resume.unlink(missing_ok=True)
+    save_atomically(model, envs.vecnorm, directory, 'latest')
+    if cfg.save_replay_buffer and getattr(model, 'replay_buffer', None) is not None:
+        write_atomically(directory / REPLAY_BUFFER, model.save_replay_buffer)
+    if episode_sums is not None and envs.replayable:
+        state = envs.resume_state(model.num_timesteps, episode_sums)
+        write_atomically(resume, lambda tmp: Path(tmp).write_bytes(pickle.dumps(state)))
+
+
+def load_checkpoint(directory: Path, cfg: TrainConfig, envs: Envs):
+    """(model, resume state) from checkpoints/latest*, or (None, None) without a checkpoint;
+    the resume state is None where the checkpoint has none (then SB3 resets the envs)."""
+    latest = directory / 'latest.zip'
+    if not latest.exists():
+        return None, None
+    state = None
+    if (directory / RESUME_STATE).exists() and envs.replayable:
+        state = pickle.loads((directory / RESUME_STATE).read_bytes())
+    model = algorithm_class(cfg.algo).load(str(latest), env=envs.top, device='cpu',
+                                           force_reset=state is None)
+    if state is not None and state['timesteps'] != model.num_timesteps:
+        state = None  # written by another checkpoint than this model's (a crash between)
+        model._last_obs = None
+    if (directory / REPLAY_BUFFER).exists() and getattr(model, 'replay_buffer', None) is not None:
+        model.load_replay_buffer(str(directory / REPLAY_BUFFER))
+    if state is not None:
+        envs.restore(state, model)
+    return model, state
+
+
 def read_episode_log(path: Path) -> np.ndarray:
     """episodes.csv as a structured array (named by EPISODE_COLUMNS)."""
     return np.genfromtxt(path, delimiter=',', names=True, ndmin=1)
@@ -166,21 +257,22 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
     run_dir = run_dir or run_dir_for(cfg, out_root)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(yaml.safe_dump(dataclasses.asdict(cfg)))
-    venv = VecMonitor(vec_env_factory(cfg, run_dir / 'logs'))
-    venv.seed(cfg.seed)
+    checkpoints = run_dir / 'checkpoints'
+    base = vec_env_factory(cfg, run_dir / 'logs')
+    monitor = VecMonitor(base)
+    monitor.seed(cfg.seed)
     vecnorm = None
-    algo = algorithm_class(cfg.algo)
-    latest = run_dir / 'checkpoints' / 'latest.zip'
     if cfg.normalize:
-        norm_path = run_dir / 'checkpoints' / 'latest_vecnormalize.pkl'
-        vecnorm = (VecNormalize.load(str(norm_path), venv) if norm_path.exists()
-                   else VecNormalize(venv, gamma=cfg.hyperparameters.get('gamma', 0.99)))
-        venv = vecnorm
-    if latest.exists():
-        model = algo.load(str(latest), env=venv, device='cpu')
-    else:
-        model = algo('MlpPolicy', venv, seed=cfg.seed, device='cpu',
-                     tensorboard_log=str(run_dir / 'tb'), verbose=0, **cfg.hyperparameters)
+        norm_path = checkpoints / 'latest_vecnormalize.pkl'
+        vecnorm = (VecNormalize.load(str(norm_path), monitor) if norm_path.exists()
+                   else VecNormalize(monitor, gamma=cfg.hyperparameters.get('gamma', 0.99)))
+    envs = Envs(base, monitor, vecnorm)
+    venv = envs.top
+    model, resumed = load_checkpoint(checkpoints, cfg, envs)
+    if model is None:
+        model = algorithm_class(cfg.algo)(
+            'MlpPolicy', venv, seed=cfg.seed, device='cpu', tensorboard_log=str(run_dir / 'tb'),
+            verbose=0, **cfg.hyperparameters)
 
     class Progress(BaseCallback):
         """tqdm bar with the live episode reward and distance; periodic checkpoints."""
@@ -188,17 +280,29 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
         def _on_training_start(self) -> None:
             from tqdm import tqdm
             self.log = EpisodeLog(run_dir / 'episodes.csv', self.model.num_timesteps,
-                                  self.training_env.num_envs)
+                                  self.training_env.num_envs,
+                                  None if resumed is None else resumed['episode_sums'])
             # Redrawn twice a second on a terminal, every 10 s into a log file.
             self.bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps,
                             unit='step', disable=not progress, dynamic_ncols=True,
                             mininterval=0.5 if sys.stderr.isatty() else 10.0)
             self.distances: list[float] = []
-            self.next_checkpoint = (self.model.num_timesteps // cfg.checkpoint_every_steps
-                                    + 1) * cfg.checkpoint_every_steps
+            self.next_checkpoint = self._after(self.model.num_timesteps)
             self.evals = (PeriodicEvaluation(cfg, run_dir / 'evals.csv',
                                              self.model.num_timesteps)
                           if cfg.eval_every_steps else None)
+            self.stopped_early = False
+
+        @staticmethod
+        def _after(timesteps: int) -> int:
+            return (timesteps // cfg.checkpoint_every_steps + 1) * cfg.checkpoint_every_steps
+
+        def _on_rollout_start(self) -> None:
+            # Between rollouts (after the update, before the next step) the state is whole:
+            # a checkpoint here is one a resumed run continues from bit for bit.
+            if self.model.num_timesteps >= self.next_checkpoint:
+                write_checkpoint(checkpoints, self.model, envs, cfg, self.log.sums)
+                self.next_checkpoint = self._after(self.model.num_timesteps)
 
         def _on_step(self) -> bool:
             if STOP.is_set():
@@ -211,11 +315,9 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
                     self.bar.set_postfix(
                         refresh=False, ep_reward=f'{info["episode"]["r"]:.1f}',
                         final_dist=f'{np.mean(self.distances[-20:]):.3f}m')
-            if self.model.num_timesteps >= self.next_checkpoint:
-                save_atomically(self.model, vecnorm, run_dir / 'checkpoints', 'latest')
-                self.next_checkpoint += cfg.checkpoint_every_steps
             if self.evals is not None and self.evals.due(self.model.num_timesteps):
-                return self._evaluate()
+                self.stopped_early = not self._evaluate()
+                return not self.stopped_early
             return True
 
         def _evaluate(self) -> bool:
@@ -240,12 +342,14 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
 
     started = time.monotonic()
     eval_wall_s = [0.0]  # time spent in evaluations during training, set when it ends
+    callback = Progress()
     try:
         model.learn(total_timesteps=max(0, cfg.total_timesteps - model.num_timesteps),
-                    callback=Progress(), reset_num_timesteps=False, tb_log_name='run')
+                    callback=callback, reset_num_timesteps=False, tb_log_name='run')
     except (KeyboardInterrupt, RuntimeError) as exc:
+        # Mid-step: the checkpoint resumes with fresh episodes (no resume state).
         if isinstance(exc, NodeLost):  # a node of the graph went quiet (on_node_loss)
-            save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
+            write_checkpoint(checkpoints, model, envs, cfg)
             venv.close()
             raise
         # After a stop request, rclpy (whose signal handler also shuts the graph down) can
@@ -253,11 +357,13 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
         if isinstance(exc, RuntimeError) and not STOP.is_set():
             venv.close()
             raise
-        save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
+        write_checkpoint(checkpoints, model, envs, cfg)
         venv.close()
         raise KeyboardInterrupt from None
     wall_s = time.monotonic() - started - eval_wall_s[0]
-    save_atomically(model, vecnorm, run_dir / 'checkpoints', 'latest')
+    # Stopped at an evaluation, the last step is not the model's yet: no resume state then.
+    write_checkpoint(checkpoints, model, envs, cfg,
+                     None if callback.stopped_early else callback.log.sums)
     final = save_atomically(model, vecnorm, run_dir, 'final')
     venv.close()
     result = evaluate(final, cfg, cfg.eval_seeds,

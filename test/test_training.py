@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import os
 import pickle
-import shutil
 import signal
 import subprocess
 import uuid
@@ -16,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from process_tree import alive, descendants, environ, script_name, start_training
 from quad_rl.evaluation import fly_and_score, in_process_env
@@ -75,16 +74,52 @@ def test_training_in_process_and_over_the_graph_learn_the_same_policy(ros_env, t
         e['distance_last_5s_m'] for e in results[1]['episodes']]
 
 
-def learning_state(model, norm) -> dict:
-    """What a resumed run must continue from: policy, optimizer and normalization."""
-    return {'timesteps': model.num_timesteps,
-            'policy': copy.deepcopy(model.policy.state_dict()),
-            'optimizer': copy.deepcopy(model.policy.optimizer.state_dict()),
-            'normalization': [copy.deepcopy(vars(rms)) for rms in (norm.obs_rms, norm.ret_rms)]}
+class Killed(Exception):
+    """The run's process dying at once (kill -9): no checkpoint, nothing closed."""
+
+
+def killed_after(steps: int, factory=None):
+    """The envs of ``factory`` (default in process) whose run is killed at its ``steps``-th
+    env step, taking the nodes it started with it."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class KilledAfter(VecEnvWrapper):
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            self.left -= self.num_envs
+            if self.left < 0:
+                self.venv.close()
+                raise Killed
+            return self.venv.step_wait()
+
+    def killed(cfg, log_dir):
+        venv = KilledAfter((factory or quad_rl.training.in_process_vec_env)(cfg, log_dir))
+        venv.left = steps
+        return venv
+    return killed
+
+
+def learned(run: Path, algo: str) -> dict:
+    """What a run ends with: its final policy and optimizers, normalization, logs, evaluations
+    (less the wall-clock columns)."""
+    from quad_rl.train_config import algorithm_class
+    model = algorithm_class(algo).load(str(run / 'final.zip'), device='cpu')
+    params = model.get_parameters()
+    with open(run / 'final_vecnormalize.pkl', 'rb') as f:
+        norm = pickle.load(f)
+    evals = [r.split(',') for r in (run / 'evals.csv').read_text().splitlines()]
+    return {'timesteps': model.num_timesteps, 'params': params,
+            'normalization': [vars(norm.obs_rms), vars(norm.ret_rms)],
+            'episodes': (run / 'episodes.csv').read_text(),
+            'evals': [r[:1] + r[2:] for r in evals],
+            'eval': [e['distance_last_5s_m']
+                     for e in json.loads((run / 'eval.json').read_text())['episodes']]}
 
 
 def same(a, b) -> bool:
-    """Exact equality through the dicts, lists, tensors and arrays of a learning state."""
+    """Exact equality through dicts, lists, tensors and arrays."""
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)):
@@ -94,36 +129,80 @@ def same(a, b) -> bool:
     return bool(np.array_equal(a, b))
 
 
-def test_resume_continues_from_the_checkpoints_policy_optimizer_and_normalization(
-        tmp_path, monkeypatch):
-    # Not compared with an uninterrupted run: that cannot be equal, because a resumed run seeds
-    # its RNGs and envs again, starts new episodes (SB3 saves no last observation) and its
-    # VecNormalize counts those first observations. So the state that learn() starts from is
-    # recorded and compared with the checkpoint files instead.
-    from stable_baselines3 import PPO
-    started = []
+RESUMED = {'ppo': {'n_steps': 64, 'batch_size': 32, 'n_epochs': 2},
+           'sac': {'learning_starts': 100, 'batch_size': 32, 'buffer_size': 2000}}
 
-    class RecordingPPO(PPO):
-        def learn(self, *args, **kwargs):
-            started.append(learning_state(self, self.get_vec_normalize_env()))
-            return super().learn(*args, **kwargs)
 
-    monkeypatch.setattr(quad_rl.training, 'algorithm_class', lambda name: RecordingPPO)
-    hyper = {'n_steps': 64, 'batch_size': 32, 'n_epochs': 2}
-    run = train(config(graph='in-process', total_timesteps=128, eval_seeds=[10000],
-                       hyperparameters=hyper), tmp_path, progress=False)
-    saved = shutil.copytree(run / 'checkpoints', tmp_path / 'saved')
-    train(config(graph='in-process', total_timesteps=256, eval_seeds=[10000],
-                 hyperparameters=hyper), tmp_path, run_dir=run, progress=False)
-    with open(saved / 'latest_vecnormalize.pkl', 'rb') as f:
-        checkpoint = learning_state(PPO.load(str(saved / 'latest.zip'), device='cpu'),
-                                    pickle.load(f))
-    fresh, resumed = started
-    assert checkpoint['timesteps'] == 128 and checkpoint['optimizer']['state']
-    assert same(resumed, checkpoint)
-    for part in ('timesteps', 'policy', 'optimizer', 'normalization'):
-        assert not same(fresh[part], checkpoint[part]), part
-    assert json.loads((run / 'eval.json').read_text())['train_steps'] == 256
+def killed_and_resumed(tmp_path, algo: str, factory=None):
+    """A run of 768 steps (2 envs) trained whole in process, and the same run killed at step
+    600 and resumed (over ``factory``'s envs): both run folders."""
+    cfg = config(algo=algo, graph='in-process', total_timesteps=768, n_envs=2,
+                 eval_every_steps=256, eval_seeds=[10000], hyperparameters=RESUMED[algo])
+    whole = train(cfg, tmp_path, run_dir=tmp_path / 'whole', progress=False)
+    if factory is not None:
+        cfg = dataclasses.replace(cfg, graph='composed')
+    cut = tmp_path / 'cut'
+    with pytest.raises(Killed):
+        train(cfg, tmp_path, run_dir=cut, progress=False,
+              vec_env_factory=killed_after(600, factory))
+    with open(cut / 'checkpoints' / 'latest_resume.pkl', 'rb') as f:
+        state = pickle.load(f)
+    assert state['timesteps'] == 512 and any(len(e['actions']) for e in state['episodes'])
+    assert (cut / 'checkpoints' / 'latest_replay_buffer.pkl').exists() == (algo == 'sac')
+    train(cfg, tmp_path, run_dir=cut, progress=False, vec_env_factory=factory)
+    return whole, cut
+
+
+@pytest.mark.parametrize('algo', ['ppo', 'sac'])
+def test_a_run_killed_and_resumed_ends_as_the_run_never_stopped(tmp_path, algo):
+    # Checkpoints at rollout boundaries (256, 512), killed at step 600: resumed from 512 with
+    # the run's episodes in flight replayed, its generators, normalization sums, episode log
+    # and (SAC) replay buffer, it ends with the same policy, logs and evaluations to the bit.
+    whole, cut = killed_and_resumed(tmp_path, algo)
+    a, b = learned(whole, algo), learned(cut, algo)
+    assert a['timesteps'] == 768 and len(a['evals']) == 4
+    for part in a:
+        assert same(a[part], b[part]), part
+
+
+@pytest.mark.slow
+def test_a_run_killed_and_resumed_over_the_graph_ends_as_before(ros_env, tmp_path):
+    # The same over the composed graph: the episodes in flight are replayed over topics by
+    # fresh simulator and reward nodes; the whole run is the in-process one (parity).
+    whole, cut = killed_and_resumed(tmp_path, 'ppo', graph_vec_env)
+    a, b = learned(whole, 'ppo'), learned(cut, 'ppo')
+    for part in a:
+        assert same(a[part], b[part]), part
+
+
+def test_resume_takes_the_runs_own_config_and_records_what_changed(tmp_path, capsys):
+    # The run's config.yaml, not the default recipe; --steps may change (recorded), a flag
+    # that would make it another run is one line, exit 2, nothing written.
+    from quad_rl.cli import main
+    recipe = tmp_path / 'recipe.yaml'
+    recipe.write_text(yaml.safe_dump(dict(SHORT, graph='in-process', n_envs=2,
+                                          total_timesteps=256, eval_seeds=[10000],
+                                          hyperparameters={'n_steps': 64, 'batch_size': 64})))
+    handlers = [(s, signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM)]
+    try:
+        assert main(['train', '--config', str(recipe), '--out', str(tmp_path / 'runs')]) == 0
+        run = next((tmp_path / 'runs').iterdir())
+        capsys.readouterr()
+        for flags, named in ((['--n-envs', '4'], 'n_envs=4'), (['--algo', 'sac'], "algo='sac'"),
+                             (['--config', str(recipe)], '--config')):
+            assert main(['train', '--resume', str(run), *flags]) == 2
+            err = capsys.readouterr().err.splitlines()
+            assert len(err) == 1 and named in err[0] and 'resume' in err[0], err
+        assert not (run / 'resumes.yaml').exists()
+        assert main(['train', '--resume', str(run), '--steps', '512', '--n-envs', '2']) == 0
+    finally:
+        for sig, handler in handlers:
+            signal.signal(sig, handler)
+    stored = load_train_config(run / 'config.yaml')
+    assert (stored.graph, stored.n_envs, stored.total_timesteps) == ('in-process', 2, 512)
+    changes = yaml.safe_load((run / 'resumes.yaml').read_text())
+    assert [c['changes'] for c in changes] == [{'total_timesteps': [256, 512]}]
+    assert json.loads((run / 'eval.json').read_text())['train_steps'] == 512
 
 
 @pytest.mark.slow

@@ -20,7 +20,7 @@ from std_msgs.msg import String
 
 from quad_rl.bags.topics import episode_end_record
 from quad_rl.disturbance_params import flatten_parameters
-from quad_rl.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import RewardConfig
@@ -31,7 +31,7 @@ from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
 
 
-class LockstepHoverEnv(gym.Env):
+class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
     """The hover task of :class:`quad_rl.hover_env.HoverEnv`, with the simulator and the
     reward node on the other side of real topics: in this process on one executor
     (``composed``), as the installed executables (``processes``), or already running
@@ -250,10 +250,7 @@ class LockstepHoverEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        # Draws in the same order as HoverEnv, so one seed gives one start in both.
-        start = self.task.start_position(self.np_random)
-        sim_seed = int(self.np_random.integers(2**31))
-        self._episode += 1
+        start, sim_seed = self._begin_episode()
         for attempt in range(3):
             if self.peers.lost:  # on_node_loss wait or restart: the lost node must answer
                 back = self.peers.await_return(self.on_node_loss, self.node_wait_s,
@@ -325,6 +322,7 @@ class LockstepHoverEnv(gym.Env):
                              'finite numbers in [-1, 1]')
         if self.peers.lost:
             raise RuntimeError('the episode was cut short (a node went quiet): call reset()')
+        self._record_action(action)
         self._action = action
         self._waiting = Future()
         self._command = self.client.command(self.task.rotor_speeds_rad_s(action), self._stamp)
