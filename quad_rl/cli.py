@@ -27,6 +27,29 @@ def make_vec_env(cfg, log_dir: Path):
     return graph_vec_env(cfg, log_dir)
 
 
+def make_env(graph: str = 'in-process', namespace: str = '', task: dict | None = None,
+             sim: dict | None = None, reward: dict | None = None,
+             disturbance: dict | None = None, **graph_options):
+    """The env of ``gymnasium.make('quad_rl/Hover-v0', ...)``: the hover task with the
+    overrides of a training YAML's ``task``, ``sim``, ``reward`` (default mode env) and
+    ``disturbance`` sections, in process (``quad_rl.hover_env.HoverEnv``) or over the graph
+    (``quad_rl.ros.lockstep_env.LockstepHoverEnv`` with its simulator and reward nodes under
+    ``namespace``; ``graph_options`` are its keyword arguments, e.g. ``step_timeout_s``)."""
+    from quad_rl.train_config import TrainConfig
+    cfg = TrainConfig(graph=graph, task=task or {}, sim=sim or {},
+                      reward=reward or {'mode': 'env'}, disturbance=disturbance or {})
+    cfg.validate()
+    if graph == 'in-process':
+        if namespace or graph_options:
+            raise ConfigError(f'namespace={namespace!r}, {graph_options} are invalid in '
+                              'process: expected them only with a graph')
+        from quad_rl.evaluation import in_process_env
+        return in_process_env(cfg)
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
+    return LockstepHoverEnv(*cfg.configs(), mode=graph, namespace=namespace,
+                            disturbance=cfg.disturbance or None, **graph_options)
+
+
 def _fly(args) -> int:
     from quad_rl.paths import config_dir
     from quad_rl.physics import SimConfig
@@ -64,12 +87,19 @@ def _fly(args) -> int:
 def _train(args) -> int:
     from quad_rl.paths import config_dir
     from quad_rl.processes import NodeLost, apply_ros_environment
-    from quad_rl.train_config import load_train_config
+    from quad_rl.train_config import load_train_config, record_resume, resume_config
     from quad_rl.training import request_stop, run_dir_for, train
 
-    cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml',
-                            {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
-                             'total_timesteps': args.steps, 'n_envs': args.n_envs})
+    overrides = {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
+                 'total_timesteps': args.steps, 'n_envs': args.n_envs}
+    changes = {}
+    if args.resume:
+        if args.config:
+            raise ConfigError(f'--config {args.config} cannot be given with --resume: a '
+                              "resumed run uses its own config.yaml")
+        cfg, changes = resume_config(args.resume, overrides)
+    else:
+        cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml', overrides)
     if cfg.graph != 'in-process':
         apply_ros_environment()
     # Ctrl-C and SIGTERM ask the run to stop (checkpoint written, nodes stopped); the handler
@@ -79,6 +109,10 @@ def _train(args) -> int:
     print(f'training {cfg.algo.upper()} for {cfg.total_timesteps} steps on the hover task '
           f'({cfg.graph}, {cfg.n_envs} env(s))')
     run_dir = Path(args.resume) if args.resume else run_dir_for(cfg, Path(args.out))
+    if changes:
+        record_resume(run_dir, changes)
+        print('resumed with ' + ', '.join(f'{k} {a} -> {b}' for k, (a, b) in changes.items())
+              + f' (recorded in {run_dir / "resumes.yaml"})')
     record = cfg.graph != 'in-process' and not args.no_record
     recorder: contextlib.AbstractContextManager = contextlib.nullcontext()
     if record:
@@ -124,6 +158,17 @@ def _eval(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from quad_rl.export import export_onnx, onnx_deviation, recorded_observations
+
+    onnx, sidecar = export_onnx(Path(args.run), args.out)
+    observations = recorded_observations(Path(args.run), args.check)
+    print(f'wrote {onnx} and {sidecar}; on {len(observations)} observations of the policy '
+          'flying its held-out starts, the largest |ONNX action - SB3 action| is '
+          f'{onnx_deviation(Path(args.run), onnx, observations):.2e}')
+    return 0
+
+
 def _bench(args) -> int:
     from quad_rl.ros.bench import run_benchmarks
     run_benchmarks(steps=args.steps)
@@ -161,7 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--n-envs', type=int)
     tr.add_argument('--seed', type=int)
     tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
-    tr.add_argument('--resume', help='a run folder to continue from its latest checkpoint')
+    tr.add_argument('--resume', metavar='RUN',
+                    help="a run folder to continue from its latest checkpoint, with the run's "
+                    'own config.yaml; --steps and --graph may change it (recorded in '
+                    'RUN/resumes.yaml), any other flag that differs is refused')
     tr.add_argument('--no-record', action='store_true',
                     help='do not record the graph\'s topics to a bag (default: record)')
     tr.set_defaults(func=_train)
@@ -170,6 +218,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument('--episodes', type=int, default=20)
     ev.add_argument('--first-seed', type=int, default=10000)
     ev.set_defaults(func=_eval)
+    ex = sub.add_parser('export', help='write a run\'s final policy as ONNX (normalization '
+                        'folded in) with a JSON sidecar, to fly without SB3')
+    ex.add_argument('run', help='run folder written by quad-rl train')
+    ex.add_argument('--format', choices=['onnx'], default='onnx')
+    ex.add_argument('--out', help='the .onnx file (default: RUN/policy.onnx; the sidecar is '
+                    'the same name with .json)')
+    ex.add_argument('--check', type=int, default=1000, metavar='N',
+                    help='compare ONNX and SB3 actions on N observations (default 1000)')
+    ex.set_defaults(func=_export)
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
     bench.add_argument('--steps', type=int, default=3000)
     bench.set_defaults(func=_bench)

@@ -13,7 +13,7 @@ from rclpy.task import Future
 from quad_rl.config import field, require
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
-from quad_rl.pilot import PolicyPilot
+from quad_rl.pilot import OnnxPilot, PolicyPilot
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
                                   state_of)
@@ -42,6 +42,8 @@ class EpisodeConfig:
                                      'subscribers (2 = the simulator and a recorder).')
     policy_run: str = field('', 'A run folder of quad-rl train: fly its trained policy '
                             'instead of the PID controller (empty = PID).')
+    policy_onnx: str = field('', 'A policy.onnx of quad-rl export (its policy.json beside it): '
+                             'fly it with onnxruntime, no torch or SB3 (empty = PID).')
 
     def validate(self) -> None:
         require(self.episodes >= 0, 'episodes', self.episodes, 'an integer >= 0')
@@ -50,6 +52,8 @@ class EpisodeConfig:
         require(self.peer_timeout_s > 0, 'peer_timeout_s', self.peer_timeout_s, 'a value > 0')
         require(self.command_subscribers >= 1, 'command_subscribers', self.command_subscribers,
                 'an integer >= 1')
+        require(not (self.policy_run and self.policy_onnx), 'policy_onnx', self.policy_onnx,
+                'empty when policy_run is set (one policy at a time)')
 
 
 class ControllerNode(Node):
@@ -68,6 +72,10 @@ class ControllerNode(Node):
             self.pilot = PolicyPilot(self.episode_cfg.policy_run)
             self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
                                    f'{self.episode_cfg.policy_run}')
+        elif self.episode_cfg.policy_onnx:
+            self.pilot = OnnxPilot(self.episode_cfg.policy_onnx)
+            self.get_logger().info(f'flying the {self.pilot.meta["algo"].upper()} policy '
+                                   f'{self.episode_cfg.policy_onnx} with onnxruntime')
         else:
             self.pilot = CascadedPid(self.pid_cfg, self.vehicle)
         self.done = Future()
