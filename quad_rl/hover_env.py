@@ -15,7 +15,7 @@ from quad_rl.config import (episode_seed, field, require, require_non_negative, 
 from quad_rl.disturbance_params import parse_ros_parameters
 from quad_rl.disturbances import DisturbanceInput, build_disturbance
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, QuadState, SimConfig
-from quad_rl.reward import MultiPidReward, RewardConfig
+from quad_rl.reward import ATTENTION_MODES, MultiPidReward, RewardConfig
 
 
 @dataclasses.dataclass
@@ -198,6 +198,8 @@ class HoverEnv(ReplayableEpisodes, gym.Env):
         truncated = not terminated and self._steps >= self.task.max_steps
         info = self.task.info(state)
         info['env_reward'] = out.env_reward
+        if self.reward.mode in ATTENTION_MODES:
+            info['reward_weights'] = out.weights
         return self.task.observe(state, action), float(out.reward), terminated, truncated, info
 
     def close(self):

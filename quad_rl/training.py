@@ -21,6 +21,7 @@ import yaml
 from quad_rl.config import ConfigError
 from quad_rl.evaluation import SERIES, evaluate, fly_and_score, in_process_env, plot_evaluation
 from quad_rl.files import write_atomically
+from quad_rl.plots import plot_evaluations
 from quad_rl.processes import NodeLost
 from quad_rl.train_config import algorithm_class, TrainConfig
 
@@ -130,15 +131,22 @@ class EpisodeLog:
         # env_return, distance sum, steps of each env's episode in flight (kept by a resume)
         self.sums = np.zeros((n_envs, 3)) if sums is None else sums.copy()
 
-    def add(self, env: int, info: dict, timesteps: int) -> None:
+    def add(self, env: int, info: dict, timesteps: int) -> dict | None:
+        """Count one step of ``env``; at the end of its episode, write the episode's row and
+        return it (by EPISODE_COLUMNS)."""
         self.sums[env] += (info.get('env_reward', 0.0), info['distance_m'], 1)
-        if 'episode' in info:
-            env_return, distance, steps = self.sums[env]
-            self._file.write(f'{timesteps},{env},{info["episode"]["l"]},'
-                             f'{info["episode"]["r"]:.6g},{env_return:.6g},'
-                             f'{distance / steps:.6g},{info["distance_m"]:.6g}\n')
-            self._file.flush()
-            self.sums[env] = 0.0
+        if 'episode' not in info:
+            return None
+        env_return, distance, steps = self.sums[env]
+        row = dict(zip(EPISODE_COLUMNS, (timesteps, env, info['episode']['l'],
+                                         info['episode']['r'], env_return, distance / steps,
+                                         info['distance_m'])))
+        self._file.write(f'{timesteps},{env},{row["length"]},{row["reward_return"]:.6g},'
+                         f'{env_return:.6g},{row["mean_distance_m"]:.6g},'
+                         f'{row["final_distance_m"]:.6g}\n')
+        self._file.flush()
+        self.sums[env] = 0.0
+        return row
 
     def close(self) -> None:
         self._file.close()
@@ -158,6 +166,9 @@ class PeriodicEvaluation:
                     if r and int(r.split(',')[0]) <= resumed_at]
         path.write_text(','.join(EVAL_COLUMNS) + '\n' + ''.join(r + '\n' for r in rows))
         self.path = path
+        # The best evaluation so far (fewest crashes, then the smallest distance): best.zip.
+        self.best = min(((int(c), float(d)) for _, _, d, c, _ in
+                         (r.split(',') for r in rows)), default=None)
         self.next = (resumed_at // cfg.eval_every_steps + 1) * cfg.eval_every_steps
         self.env = in_process_env(cfg)
         self.wall_s = 0.0  # spent evaluating, s
@@ -180,12 +191,31 @@ class PeriodicEvaluation:
         self.wall_s += time.monotonic() - started
         return result
 
+    def improves(self, result: dict) -> bool:
+        """Whether ``result`` is the best evaluation so far (then it becomes the best)."""
+        score = (result['crashes'], result['mean_distance_last_5s_m'])
+        if self.best is not None and score >= self.best:
+            return False
+        self.best = score
+        return True
+
     def hovers(self, result: dict) -> bool:
         return bool(self.cfg.stop_distance_m and result['crashes'] == 0
                     and result['mean_distance_last_5s_m'] < self.cfg.stop_distance_m)
 
     def close(self) -> None:
         self.env.close()
+
+
+def record_weights(logger, weights: np.ndarray) -> None:
+    """An attention mode's weights of one step into the means TensorBoard gets: each
+    evaluator's weight w_j and the entropy of |w| / sum |w| (the weights are convex until the
+    learned mode moves them), nats: ln 5 = 1.61 when all are equal, 0 for one evaluator."""
+    for i, w in enumerate(weights):
+        logger.record_mean(f'reward/weight_{i}', float(w))
+    p = np.abs(weights) / max(float(np.sum(np.abs(weights))), 1e-300)
+    p = p[p > 0]
+    logger.record_mean('reward/weight_entropy', float(-np.sum(p * np.log(p))))
 
 
 RESUME_STATE = 'latest_resume.pkl'
@@ -230,7 +260,7 @@ def load_checkpoint(directory: Path, cfg: TrainConfig, envs: Envs):
 
 
 def read_episode_log(path: Path) -> np.ndarray:
-    """episodes.csv as a structured array (named by EPISODE_COLUMNS)."""
+    """episodes.csv (or evals.csv) as a structured array, named by its columns."""
     return np.genfromtxt(path, delimiter=',', names=True, ndmin=1)
 
 
@@ -309,8 +339,12 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
                 raise KeyboardInterrupt
             self.bar.update(self.training_env.num_envs)
             for env, info in enumerate(self.locals.get('infos', [])):
-                self.log.add(env, info, self.model.num_timesteps)
-                if 'episode' in info:
+                if 'reward_weights' in info:
+                    record_weights(self.logger, info['reward_weights'])
+                row = self.log.add(env, info, self.model.num_timesteps)
+                if row is not None:
+                    for name in ('length', 'env_return', 'mean_distance_m', 'final_distance_m'):
+                        self.logger.record_mean(f'episode/{name}', row[name])
                     self.distances.append(info['distance_m'])
                     self.bar.set_postfix(
                         refresh=False, ep_reward=f'{info["episode"]["r"]:.1f}',
@@ -325,6 +359,13 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
             steps = self.model.num_timesteps
             wall = time.monotonic() - started - self.evals.wall_s
             result = self.evals.run(self.model, vecnorm, steps, wall)
+            if self.evals.improves(result):
+                save_atomically(self.model, vecnorm, run_dir, 'best')
+            for name, value in (('mean_distance_last_5s_m', result['mean_distance_last_5s_m']),
+                                ('crash_rate', result['crashes'] / len(result['episodes'])),
+                                ('mean_rotor_rpm', result['mean_rotor_rpm'])):
+                self.logger.record(f'eval/{name}', value)
+            self.logger.dump(steps)
             self.bar.write(f'  {steps} steps, {wall:.0f} s: mean distance over the last 5 s '
                            f'{result["mean_distance_last_5s_m"]:.3f} m, crashes '
                            f'{result["crashes"]}/{len(result["episodes"])}')
@@ -378,5 +419,9 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
                      lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
     plot_evaluation(result, run_dir / 'eval.png',
                     f'{cfg.algo.upper()} hover, {model.num_timesteps} steps ({cfg.graph})')
+    if cfg.eval_every_steps:
+        plot_evaluations(read_episode_log(run_dir / 'evals.csv'), run_dir / 'evals.png',
+                         f'{cfg.algo.upper()} hover ({cfg.graph}, {cfg.n_envs} envs): '
+                         f'evaluations every {cfg.eval_every_steps} steps')
     os.sync()
     return run_dir

@@ -337,3 +337,42 @@ def test_evaluations_during_training_are_logged_and_stop_it_once_it_hovers(tmp_p
     steps = [int(r.split(',')[0]) for r in (longer / 'evals.csv').read_text().splitlines()[1:]]
     assert steps == list(range(256, 2049, 256))
     assert json.loads((longer / 'eval.json').read_text())['train_steps'] == 2048
+
+
+def test_evaluations_and_episodes_reach_tensorboard_and_the_best_policy_is_kept(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from quad_rl.evaluation import evaluate
+    # Rollouts of 96 steps: the evaluations at 256, 512, 768 fall inside them.
+    cfg = config(graph='in-process', total_timesteps=768, eval_every_steps=256,
+                 eval_seeds=[10000, 10001], reward={'mode': 'frozen'},
+                 hyperparameters={'n_steps': 96, 'batch_size': 32})
+    run = train(cfg, tmp_path, progress=False)
+    tb = EventAccumulator(str(next((run / 'tb').iterdir()))).Reload()
+    scalars = {tag: [(e.step, e.value) for e in tb.Scalars(tag)] for tag in tb.Tags()['scalars']}
+    evals = quad_rl.training.read_episode_log(run / 'evals.csv')
+    assert [s for s, _ in scalars['eval/mean_distance_last_5s_m']] == [256, 512, 768]
+    assert np.allclose([v for _, v in scalars['eval/mean_distance_last_5s_m']],
+                       evals['mean_distance_last_5s_m'], rtol=1e-5)
+    assert np.allclose([v for _, v in scalars['eval/crash_rate']], evals['crashes'] / 2)
+    assert np.allclose([v for _, v in scalars['eval/mean_rotor_rpm']], evals['mean_rotor_rpm'],
+                       rtol=1e-5)
+    episodes = quad_rl.training.read_episode_log(run / 'episodes.csv')
+    for column in ('length', 'final_distance_m'):
+        values = [v for _, v in scalars[f'episode/{column}']]
+        assert values and min(episodes[column]) - 1e-6 <= min(values)
+        assert max(values) <= max(episodes[column]) + 1e-6
+    weights = np.array([[v for _, v in scalars[f'reward/weight_{i}']] for i in range(5)])
+    assert np.allclose(weights.sum(axis=0), 1.0) and weights.std(axis=0).max() > 0.0
+    entropy = np.array([v for _, v in scalars['reward/weight_entropy']])
+    assert np.all((entropy > 0.0) & (entropy < np.log(5)))
+    # best.zip is the policy of the best evaluation (fewest crashes, then distance; here the
+    # second of three, not the final policy): saved at its step, flown again it scores it.
+    from stable_baselines3 import PPO
+    best = int(np.lexsort((evals['mean_distance_last_5s_m'], evals['crashes']))[0])
+    assert best == 1
+    assert PPO.load(str(run / 'best.zip'), device='cpu').num_timesteps == 512
+    again = evaluate(run / 'best.zip', cfg, cfg.eval_seeds,
+                     vecnorm_path=run / 'best_vecnormalize.pkl')
+    assert again['mean_distance_last_5s_m'] == pytest.approx(
+        evals['mean_distance_last_5s_m'][best], rel=1e-5)
+    assert (run / 'evals.png').stat().st_size > 0

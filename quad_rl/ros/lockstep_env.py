@@ -23,7 +23,7 @@ from quad_rl.disturbance_params import flatten_parameters
 from quad_rl.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
-from quad_rl.reward import RewardConfig
+from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.peers import Peers
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
                                   LockstepClient, env_namespace, state_of)
@@ -340,6 +340,9 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
         truncated = not terminated and self._steps >= self.task.max_steps
         info = self.task.info(state)
         info['env_reward'] = reward['env_reward']
+        if self.reward_cfg.mode in ATTENTION_MODES:
+            info['reward_weights'] = np.array([reward[f'weight_{i}']
+                                               for i in range(NUM_EVALUATORS)])
         obs = self.task.observe(state, self._action)
         self._last_obs, self._last_info = obs, info
         return obs, float(reward['reward']), terminated, truncated, info
