@@ -169,6 +169,20 @@ def _export(args) -> int:
     return 0
 
 
+def _view(args) -> int:
+    from quad_rl.processes import apply_ros_environment
+    from quad_rl.ros.nodes.viewer import run
+
+    domain = args.domain if args.domain is not None else os.environ.get('ROS_DOMAIN_ID')
+    if domain is None:
+        raise ConfigError('the graph to join is not given: expected --domain N or '
+                          'ROS_DOMAIN_ID (the one the graph to watch was started with)')
+    apply_ros_environment(int(domain))
+    ns = ', '.join(f'"{n}"' for n in args.namespaces)
+    return run(['--ros-args', '-p', f'namespaces:=[{ns}]', '-p', f'port:={args.port}', '-p',
+                f'host:={args.host}', '-p', f'rate_hz:={args.rate_hz}'])
+
+
 def _bench(args) -> int:
     from quad_rl.ros.bench import run_benchmarks
     run_benchmarks(steps=args.steps)
@@ -227,6 +241,16 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument('--check', type=int, default=1000, metavar='N',
                     help='compare ONNX and SB3 actions on N observations (default 1000)')
     ex.set_defaults(func=_export)
+    view = sub.add_parser('view', help='serve a running graph to Foxglove over a WebSocket '
+                          '(join it by ROS_DOMAIN_ID and namespaces)')
+    view.add_argument('--namespaces', nargs='+', default=['/quad_0'], metavar='NS')
+    view.add_argument('--port', type=int, default=8765)
+    view.add_argument('--host', default='127.0.0.1')
+    view.add_argument('--rate-hz', type=float, default=30.0,
+                      help='samples of each topic served per second (default 30)')
+    view.add_argument('--domain', type=int, help='ROS_DOMAIN_ID of the graph (default: '
+                      'the environment\'s)')
+    view.set_defaults(func=_view)
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
     bench.add_argument('--steps', type=int, default=3000)
     bench.set_defaults(func=_bench)

@@ -233,3 +233,13 @@ def decode_odometry(data, what: str = 'odom'):
     r.skip_doubles(36)
     r.end()
     return stamp, frame_id, child, pose, twist
+
+
+def decode_wrench(data, what: str = 'wrench'):
+    """(stamp ns, force (3), torque (3)) of WrenchStamped bytes."""
+    r = _Reader(data, what)
+    stamp = r.stamp_ns()
+    r.string()
+    force, torque = r.doubles(3), r.doubles(3)
+    r.end()
+    return stamp, force, torque

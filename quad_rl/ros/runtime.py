@@ -52,7 +52,9 @@ def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
     return True
 
 
-def run_node(factory, args=None) -> int:
+def run_node(factory, args=None, serve=None) -> int:
+    """Make the node and spin it (``serve(node)`` instead where given) until it is done or
+    interrupted; a bad parameter is one error line and status 2."""
     rclpy.init(args=args)
     try:
         node = factory()
@@ -62,7 +64,7 @@ def run_node(factory, args=None) -> int:
         return 2
     status = 0
     try:
-        spin([node])
+        (serve or (lambda n: spin([n])))(node)
         status = getattr(node, 'exit_status', 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

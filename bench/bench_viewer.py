@@ -1,0 +1,135 @@
+"""Benchmark: what the Foxglove live view costs the loop. One graph env over processes (the
+simulator and reward node processes of quad-rl train) steps the hover action with resets;
+rounds without and with the viewer process joined (and a WebSocket client subscribed to every
+channel it serves) are interleaved, and the medians of env steps/s are compared, with the CPU
+time per env step of the loop's processes (learner, simulator, reward) and of the viewer
+(from /proc), which a busy machine does not blur as it blurs the rates.
+
+    python bench/bench_viewer.py [--steps 2000] [--rounds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
+from foxglove_client import FoxgloveClient  # noqa: E402
+
+import quad_rl  # noqa: E402,F401
+from quad_rl.processes import apply_ros_environment  # noqa: E402
+from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
+
+NAMESPACE = '/quad_0'
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of a process so far, s."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def steps_per_s(env, steps: int, pids: list[int]) -> tuple[float, float]:
+    """(env steps/s, CPU ms per env step of ``pids``) over ``steps`` steps."""
+    env.reset(seed=0)
+    cpu = sum(cpu_s(p) for p in pids)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(np.zeros(4, np.float32))
+        if terminated or truncated:
+            env.reset()
+    wall = time.perf_counter() - start
+    return steps / wall, 1e3 * (sum(cpu_s(p) for p in pids) - cpu) / steps
+
+
+def start_viewer(env_vars: dict, port: int):
+    proc = subprocess.Popen([str(node_executable('viewer'))] + params_args(overrides={
+        'namespaces': [NAMESPACE], 'port': port}), env=env_vars,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            client = FoxgloveClient('127.0.0.1', port)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+    while len(client.channels) < 5:
+        client.next_message()
+    client.subscribe(sorted(c['topic'] for c in client.channels.values()))
+    received = [0]
+
+    def drain():
+        try:
+            while True:
+                received[0] += client.next_message()[0] == 'data'
+        except OSError:
+            pass
+    threading.Thread(target=drain, daemon=True).start()
+    time.sleep(1.0)  # its subscriptions match the graph's publishers
+    return proc, client, received
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--steps', type=int, default=2000)
+    parser.add_argument('--rounds', type=int, default=3)
+    args = parser.parse_args()
+    apply_ros_environment()
+    env_vars = dict(os.environ)
+    env = gymnasium.make('quad_rl/Hover-v0', graph='processes', namespace=NAMESPACE,
+                         task={'action_history_steps': 0})
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    loop = [os.getpid()] + [p.pid for p in env.unwrapped.peer_processes.values()]
+    rates = {'without viewer': [], 'with viewer': []}
+    cpu = {'without viewer': [], 'with viewer': [], 'viewer': []}
+    try:
+        steps_per_s(env, 500, loop)  # warm-up
+        for r in range(args.rounds):
+            rate, ms = steps_per_s(env, args.steps, loop)
+            rates['without viewer'].append(rate)
+            cpu['without viewer'].append(ms)
+            proc, client, received = start_viewer(env_vars, port)
+            try:
+                viewer_cpu = cpu_s(proc.pid)
+                rate, ms = steps_per_s(env, args.steps, loop)
+                cpu['viewer'].append(1e3 * (cpu_s(proc.pid) - viewer_cpu) / args.steps)
+            finally:
+                client.close()
+                proc.terminate()
+                proc.wait(timeout=10)
+            rates['with viewer'].append(rate)
+            cpu['with viewer'].append(ms)
+            print(f'round {r + 1}: {rates["without viewer"][-1]:.0f} steps/s without, '
+                  f'{rate:.0f} with the viewer ({received[0]} messages to the client); CPU '
+                  f'per step: loop {cpu["without viewer"][-1]:.2f} / {ms:.2f} ms, viewer '
+                  f'{cpu["viewer"][-1]:.2f} ms', flush=True)
+    finally:
+        env.close()
+    base = statistics.median(rates['without viewer'])
+    for case, values in rates.items():
+        median = statistics.median(values)
+        print(f'{case}: median {median:.0f} env steps/s (min {min(values):.0f}, max '
+              f'{max(values):.0f}), {median / base:.3f} of without; loop CPU '
+              f'{statistics.median(cpu[case]):.3f} ms per step')
+    print(f'viewer: {statistics.median(cpu["viewer"]):.3f} ms of CPU per env step, '
+          f'{statistics.median(cpu["viewer"]) / statistics.median(cpu["without viewer"]):.3f}'
+          ' of the loop\'s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
