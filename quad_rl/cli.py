@@ -173,7 +173,7 @@ def _view(args) -> int:
     from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.nodes.viewer import run
 
-    domain = args.domain if args.domain is not None else os.environ.get('ROS_DOMAIN_ID')
+    domain = args.domain if args.domain is not None else os.environ.get('ROS_DOMAIN_ID') or None
     if domain is None:
         raise ConfigError('the graph to join is not given: expected --domain N or '
                           'ROS_DOMAIN_ID (the one the graph to watch was started with)')
