@@ -73,7 +73,7 @@ def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_nam
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         time.sleep(0.5)  # the viewer's subscriptions match the simulator's publishers
-        traj, _ = fly_over_topics({}, {'episode_steps': 240, 'episodes': 2},
+        traj, _ = fly_over_topics({}, {'episode_steps': 240},
                                   namespace=ros_namespace, log_dir=tmp_path / 'logs')
         time.sleep(1.0)
         client.close()
