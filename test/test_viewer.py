@@ -42,7 +42,7 @@ def connect(port: int, timeout_s: float = 20.0) -> FoxgloveClient:
 
 
 @pytest.mark.slow
-def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_namespace, tmp_path):
+def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_namespace):
     port = free_port()
     viewer = subprocess.Popen(
         [str(node_executable('viewer'))] + params_args(overrides={
@@ -73,8 +73,10 @@ def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_nam
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         time.sleep(0.5)  # the viewer's subscriptions match the simulator's publishers
-        traj, _ = fly_over_topics({}, {'episode_steps': 240},
-                                  namespace=ros_namespace, log_dir=tmp_path / 'logs')
+        # Composed, so that the test's observer keeps up with the loop however busy the
+        # machine; the simulator starts once it, the controller and the viewer listen.
+        traj, _ = fly_over_topics({'odom_subscribers': 3}, {'episode_steps': 240},
+                                  composed=True, namespace=ros_namespace)
         time.sleep(1.0)
         client.close()
         reader.join(5.0)
