@@ -183,6 +183,18 @@ class HoverEnv(ReplayableEpisodes, gym.Env):
         self._steps = 0
         return self.task.observe(state), self.task.info(state)
 
+    def _begin_episode(self) -> tuple[np.ndarray, int]:
+        drawn = super()._begin_episode()
+        if self.reward.learner is not None:
+            # The learned reward trains at every step: it is replayed from its state here.
+            self._record['reward'] = self.reward.state_dict()
+        return drawn
+
+    def replay_episode(self, record: dict) -> np.ndarray:
+        if 'reward' in record:
+            self.reward.load_state_dict(record['reward'])
+        return super().replay_episode(record)
+
     def step(self, action):
         self._record_action(action)
         if self.disturbance is not None:

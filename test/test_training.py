@@ -133,11 +133,12 @@ RESUMED = {'ppo': {'n_steps': 64, 'batch_size': 32, 'n_epochs': 2},
            'sac': {'learning_starts': 100, 'batch_size': 32, 'buffer_size': 2000}}
 
 
-def killed_and_resumed(tmp_path, algo: str, factory=None):
+def killed_and_resumed(tmp_path, algo: str, factory=None, reward=None):
     """A run of 768 steps (2 envs) trained whole in process, and the same run killed at step
     600 and resumed (over ``factory``'s envs): both run folders."""
     cfg = config(algo=algo, graph='in-process', total_timesteps=768, n_envs=2,
-                 eval_every_steps=256, eval_seeds=[10000], hyperparameters=RESUMED[algo])
+                 eval_every_steps=256, eval_seeds=[10000], hyperparameters=RESUMED[algo],
+                 reward=reward or {'mode': 'env'})
     whole = train(cfg, tmp_path, run_dir=tmp_path / 'whole', progress=False)
     if factory is not None:
         cfg = dataclasses.replace(cfg, graph='composed')
@@ -153,12 +154,13 @@ def killed_and_resumed(tmp_path, algo: str, factory=None):
     return whole, cut
 
 
-@pytest.mark.parametrize('algo', ['ppo', 'sac'])
-def test_a_run_killed_and_resumed_ends_as_the_run_never_stopped(tmp_path, algo):
+@pytest.mark.parametrize('algo, reward', [('ppo', 'learned'), ('sac', 'env')])
+def test_a_run_killed_and_resumed_ends_as_the_run_never_stopped(tmp_path, algo, reward):
     # Checkpoints at rollout boundaries (256, 512), killed at step 600: resumed from 512 with
-    # the run's episodes in flight replayed, its generators, normalization sums, episode log
-    # and (SAC) replay buffer, it ends with the same policy, logs and evaluations to the bit.
-    whole, cut = killed_and_resumed(tmp_path, algo)
+    # the run's episodes in flight replayed (with the learned reward's attention as it was at
+    # their start), its generators, normalization sums, episode log and (SAC) replay buffer,
+    # it ends with the same policy, logs and evaluations to the bit.
+    whole, cut = killed_and_resumed(tmp_path, algo, reward={'mode': reward})
     a, b = learned(whole, algo), learned(cut, algo)
     assert a['timesteps'] == 768 and len(a['evals']) == 4
     for part in a:
