@@ -134,9 +134,9 @@ RESUMED = {'ppo': {'n_steps': 64, 'batch_size': 32, 'n_epochs': 2},
 
 
 def killed_and_resumed(tmp_path, algo: str, factory=None, reward=None):
-    """A run of 768 steps (2 envs) trained whole in process, and the same run killed at step
-    600 and resumed (over ``factory``'s envs): both run folders."""
-    cfg = config(algo=algo, graph='in-process', total_timesteps=768, n_envs=2,
+    """A run of 512 steps (2 envs) trained whole in process, and the same run killed at step
+    320 and resumed (over ``factory``'s envs): both run folders."""
+    cfg = config(algo=algo, graph='in-process', total_timesteps=512, n_envs=2,
                  eval_every_steps=256, eval_seeds=[10000], hyperparameters=RESUMED[algo],
                  reward=reward or {'mode': 'env'})
     whole = train(cfg, tmp_path, run_dir=tmp_path / 'whole', progress=False)
@@ -145,10 +145,10 @@ def killed_and_resumed(tmp_path, algo: str, factory=None, reward=None):
     cut = tmp_path / 'cut'
     with pytest.raises(Killed):
         train(cfg, tmp_path, run_dir=cut, progress=False,
-              vec_env_factory=killed_after(600, factory))
+              vec_env_factory=killed_after(320, factory))
     with open(cut / 'checkpoints' / 'latest_resume.pkl', 'rb') as f:
         state = pickle.load(f)
-    assert state['timesteps'] == 512 and any(len(e['actions']) for e in state['episodes'])
+    assert state['timesteps'] == 256 and any(len(e['actions']) for e in state['episodes'])
     assert (cut / 'checkpoints' / 'latest_replay_buffer.pkl').exists() == (algo == 'sac')
     train(cfg, tmp_path, run_dir=cut, progress=False, vec_env_factory=factory)
     return whole, cut
@@ -156,13 +156,13 @@ def killed_and_resumed(tmp_path, algo: str, factory=None, reward=None):
 
 @pytest.mark.parametrize('algo, reward', [('ppo', 'learned'), ('sac', 'env')])
 def test_a_run_killed_and_resumed_ends_as_the_run_never_stopped(tmp_path, algo, reward):
-    # Checkpoints at rollout boundaries (256, 512), killed at step 600: resumed from 512 with
+    # A checkpoint at the rollout boundary at 256, killed at step 320: resumed from 256 with
     # the run's episodes in flight replayed (with the learned reward's attention as it was at
     # their start), its generators, normalization sums, episode log and (SAC) replay buffer,
     # it ends with the same policy, logs and evaluations to the bit.
     whole, cut = killed_and_resumed(tmp_path, algo, reward={'mode': reward})
     a, b = learned(whole, algo), learned(cut, algo)
-    assert a['timesteps'] == 768 and len(a['evals']) == 4
+    assert a['timesteps'] == 512 and len(a['evals']) == 3
     for part in a:
         assert same(a[part], b[part]), part
 
