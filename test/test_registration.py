@@ -76,8 +76,9 @@ def test_bad_arguments_of_make_are_one_line_errors(kwargs, named):
 
 
 @pytest.mark.slow
-def test_gymnasium_make_over_the_composed_graph_passes_check_env(ros_env, ros_namespace):
-    env = gymnasium.make('quad_rl/Hover-v0', graph='composed', namespace=ros_namespace,
+@pytest.mark.parametrize('graph', ['composed', 'processes'])
+def test_gymnasium_make_over_the_graph_passes_check_env(ros_env, ros_namespace, graph):
+    env = gymnasium.make('quad_rl/Hover-v0', graph=graph, namespace=ros_namespace,
                          **OVERRIDES)
     twin = gymnasium.make('quad_rl/Hover-v0', **OVERRIDES)
     try:
