@@ -7,6 +7,7 @@ import uuid
 
 import pytest
 
+from namespace_hosts import namespace_hosts
 from quad_rl.processes import ros_environment
 from ros_domains import lease_domain
 
@@ -16,6 +17,7 @@ def ros_env(monkeypatch):
     """A ROS_DOMAIN_ID of this test's own (lease_domain) with LOCALHOST discovery, set in this
     process (for rclpy contexts created by the test) and returned for child processes."""
     lease = lease_domain()
+    monkeypatch.delenv('QUAD_RL_PEERS', raising=False)  # a shell's: the tests stay local
     for key, value in ros_environment(domain_id=lease.domain).items():
         monkeypatch.setenv(key, value)
     yield dict(os.environ)
@@ -50,3 +52,12 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture
+def hosts():
+    """Three hosts on a bridge (network namespaces, test/namespace_hosts.py): skipped with a
+    one-line reason where the kernel refuses them; deleted, with whatever runs in them, when
+    the test ends, failed or not."""
+    with namespace_hosts(3) as made:
+        yield made

@@ -16,14 +16,14 @@ import pytest
 pytest.importorskip('rclpy')
 
 from quad_rl.paths import share_dir  # noqa: E402
-from quad_rl.experiments.runner import RUN_DOMAINS  # noqa: E402
+from quad_rl.experiments.jobs import RUN_DOMAINS  # noqa: E402
 from quad_rl.processes import (RANDOM_DOMAINS, DomainLease, apply_ros_environment,  # noqa: E402
                                node_processes, ros_environment)
 from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
 from ros_domains import lease_domain  # noqa: E402
 
 ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
-                 'FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_IMPLEMENTATION')
+                 'FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_IMPLEMENTATION', 'QUAD_RL_PEERS')
 
 
 def environ_of(pid: int) -> dict[str, str]:
