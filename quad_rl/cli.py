@@ -254,8 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
     tr.add_argument('--resume', metavar='RUN',
                     help="a run folder to continue from its latest checkpoint, with the run's "
-                    'own config.yaml; --steps and --graph may change it (recorded in '
-                    'RUN/resumes.yaml), any other flag that differs is refused')
+                    'own config.yaml; --steps, --graph and --namespaces may change it '
+                    '(recorded in RUN/resumes.yaml), any other flag that differs is refused')
     tr.add_argument('--no-record', action='store_true',
                     help='do not record the graph\'s topics to a bag (default: record)')
     tr.add_argument('--namespaces', nargs='+', metavar='NS',

@@ -142,8 +142,9 @@ def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None)
 
 
 # What `quad-rl train --resume RUN` may change from the run's own config.yaml (recorded in
-# RUN/resumes.yaml); a change to any other field would not continue the same run.
-RESUME_CHANGES = ('total_timesteps', 'graph')
+# RUN/resumes.yaml): the budget, and where the envs run (every graph gives the same
+# trajectories); a change to any other field would not continue the same run.
+RESUME_CHANGES = ('total_timesteps', 'graph', 'namespaces')
 
 
 def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> tuple[TrainConfig, dict]:
@@ -162,7 +163,7 @@ def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> tuple[Train
         if name not in RESUME_CHANGES:
             raise ConfigError(f'{name}={value!r} cannot change on --resume (the run has '
                               f'{getattr(cfg, name)!r}): expected only '
-                              f'{" or ".join(RESUME_CHANGES)} to change')
+                              f'{", ".join(RESUME_CHANGES)} to change')
         changes[name] = [getattr(cfg, name), value]
     cfg = load_train_config(path, {k: new for k, (_, new) in changes.items()})
     return cfg, changes
