@@ -82,6 +82,7 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
         self.executor = EventsExecutor(context=context)
         self.executor.add_node(self.node)
         params = node_set_parameters(self.task.cfg, self.sim_cfg, reward, disturbance)
+        self.reward_mode = params['reward']['mode']
         self.peers = Peers(self.node, params, mode, self.executor, log_dir)
         self._continue_graph = False
         self._episode_start_ns: int | None = None
@@ -327,7 +328,7 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
         truncated = not terminated and self._steps >= self.task.max_steps
         info = self.task.info(state)
         info['env_reward'] = reward['env_reward']
-        if self.reward_cfg.mode in ATTENTION_MODES:
+        if self.reward_mode in ATTENTION_MODES:
             info['reward_weights'] = np.array([reward[f'weight_{i}']
                                                for i in range(NUM_EVALUATORS)])
         obs = self.task.observe(state, self._action)
