@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.config import ConfigError, load_ros_yaml, split_params
+from quad_rl.config import ConfigError, load_ros_yaml, require, split_params
 
 
 def make_vec_env(cfg, log_dir: Path):
@@ -56,10 +56,12 @@ def _fly(args) -> int:
     from quad_rl.pid_control import PidConfig
     from quad_rl.files import write_atomically
     from quad_rl.plots import plot_flight
+    from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.graph import fly_over_topics
     from quad_rl.ros.nodes.controller import EpisodeConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
 
+    require(args.episodes >= 1, 'episodes', args.episodes, 'an integer >= 1')
     config = Path(args.config_dir or config_dir())
     sim_params = load_ros_yaml(config / 'simulator.yaml', 'simulator')
     ctrl_params = load_ros_yaml(config / 'controller.yaml', 'controller')
@@ -67,6 +69,7 @@ def _fly(args) -> int:
     # Validated here so a bad file is one line from us, not a failed child process.
     split_params(sim_params, (SimConfig, SimulatorNodeConfig), 'simulator')
     pid_cfg, _ = split_params(ctrl_params, (PidConfig, EpisodeConfig), 'controller')
+    apply_ros_environment(announce='quad-rl fly')
     mode = 'composed' if args.composed else 'multi-process'
     print(f'flying the PID controller against the simulator over ROS 2 topics ({mode})...')
     traj, _ = fly_over_topics(sim_params, ctrl_params, composed=args.composed,
@@ -84,27 +87,35 @@ def _fly(args) -> int:
     return 0
 
 
-def _train(args) -> int:
+def train_config(args):
+    """The checked TrainConfig of ``quad-rl train`` and the changes it makes to a resumed run:
+    with --resume the run's own config.yaml (the options that may change applied, see
+    resume_config), else --config (default: the recipe of --algo) with the options over it
+    and no changes."""
     from quad_rl.paths import config_dir
-    from quad_rl.processes import NodeLost, apply_ros_environment
-    from quad_rl.train_config import load_train_config, record_resume, resume_config
-    from quad_rl.training import request_stop, run_dir_for, train
-
+    from quad_rl.train_config import load_train_config, resume_config
     namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
         if args.namespaces else {'n_envs': args.n_envs}
     overrides = {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
                  'total_timesteps': args.steps, **namespaces}
-    changes = {}
     if args.resume:
         if args.config:
             raise ConfigError(f'--config {args.config} cannot be given with --resume: a '
                               "resumed run uses its own config.yaml")
-        cfg, changes = resume_config(args.resume, overrides)
-    else:
-        cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml', overrides)
-    if cfg.graph != 'in-process':
+        return resume_config(args.resume, overrides)
+    return load_train_config(args.config or config_dir() / RECIPES[args.algo or 'ppo'],
+                             overrides), {}
+
+
+def _train(args) -> int:
+    from quad_rl.processes import NodeLost, apply_ros_environment
+    from quad_rl.train_config import record_resume
+    from quad_rl.training import request_stop, run_dir_for, train
+
+    cfg, changes = train_config(args)
+    if cfg.graph != 'in-process':  # an external graph is found where the user started it
         _cross_hosts(args.peers)
-        apply_ros_environment()
+        apply_ros_environment(choose_domain=cfg.graph != 'external', announce='quad-rl train')
     # Ctrl-C and SIGTERM ask the run to stop (checkpoint written, nodes stopped); the handler
     # only asks: raising from it could interrupt rclpy's C++ mid-call.
     signal.signal(signal.SIGINT, request_stop)
@@ -145,6 +156,12 @@ def _train(args) -> int:
     return 0
 
 
+def _info(args) -> int:
+    from quad_rl.bags.info import bag_info
+    print(bag_info(args.bag))
+    return 0
+
+
 def _cross_hosts(peers) -> None:
     """--peers: what QUAD_RL_PEERS says (quad_rl.hosts), for this process and its children."""
     if peers:
@@ -155,6 +172,7 @@ def _cross_hosts(peers) -> None:
 def _serve(args) -> int:
     from quad_rl.paths import config_dir
     from quad_rl.ros.peers import node_set_parameters, serve
+    from quad_rl.ros.protocol import env_namespace
     from quad_rl.train_config import load_train_config, require_namespaces
 
     require_namespaces('--namespaces', args.namespaces)
@@ -166,7 +184,8 @@ def _serve(args) -> int:
         signal.signal(sig, lambda *_: stopping.append(True))
     return serve(node_set_parameters(task, sim, reward, cfg.disturbance or None),
                  args.namespaces, Path(args.out), stop=lambda: bool(stopping),
-                 restart=not args.no_restart, say=lambda line: print(line, flush=True))
+                 restart=not args.no_restart, say=lambda line: print(line, flush=True),
+                 clock_namespace=(cfg.namespaces or [env_namespace(0)])[0])
 
 
 def _eval(args) -> int:
@@ -211,7 +230,9 @@ def _view(args) -> int:
 
 
 def _bench(args) -> int:
+    from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.bench import run_benchmarks
+    apply_ros_environment(announce='quad-rl bench')
     run_benchmarks(steps=args.steps)
     return 0
 
@@ -221,8 +242,22 @@ def _report(args) -> int:
 
     out = Path(args.out) if args.out else Path('runs') / 'report' / Path(args.bag).name
     result = write_report(args.bag, out, episode_figures=args.episode_figures)
+    for line in result['warnings']:
+        print(f'quad-rl report: warning: not in the bag: {line}', file=sys.stderr)
     print(f'{len(result["rows"])} episode(s); wrote {len(result["files"])} files to {out}')
     return 0
+
+
+# The shipped recipe of each algorithm: what `quad-rl train --algo X` trains without --config.
+RECIPES = {'ppo': 'train_hover.yaml', 'sac': 'train_sac.yaml', 'a2c': 'train_a2c.yaml'}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version('quad_rl')
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return 'unknown (not installed)'
 
 
 PEERS_HELP = ('cross hosts: the IPv4 addresses of every host of the graph (this one too), '
@@ -232,25 +267,36 @@ PEERS_HELP = ('cross hosts: the IPv4 addresses of every host of the graph (this 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='quad-rl', description=__doc__)
+    parser.add_argument('--version', action='version', version=f'quad-rl {_version()}')
     sub = parser.add_subparsers(dest='command', required=True)
     fly = sub.add_parser('fly', help='fly the PID controller against the simulator over '
                          'ROS 2 topics and plot the flight')
     fly.add_argument('--composed', action='store_true',
                      help='run both nodes in this process on one executor')
-    fly.add_argument('--episodes', type=int, default=1)
-    fly.add_argument('--seed', type=int, default=0)
+    fly.add_argument('--episodes', type=int, default=1,
+                     help='episodes to fly, >= 1 (default 1)')
+    fly.add_argument('--seed', type=int, default=0,
+                     help='run seed: episode i starts from episode_seed(seed, i) (default 0)')
     fly.add_argument('--config-dir', help='folder with simulator.yaml and controller.yaml '
                      '(default: the installed config)')
     fly.add_argument('--out', default='runs/fly', help='output folder (default: runs/fly)')
     fly.set_defaults(func=_fly)
     tr = sub.add_parser('train', help='train PPO, SAC or A2C on the hover task')
-    tr.add_argument('--config', help='training YAML (default: the installed '
-                    'config/train_hover.yaml)')
-    tr.add_argument('--algo', choices=['ppo', 'sac', 'a2c'])
-    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes', 'external'])
-    tr.add_argument('--steps', type=int, help='total timesteps')
-    tr.add_argument('--n-envs', type=int)
-    tr.add_argument('--seed', type=int)
+    tr.add_argument('--config', help='training YAML (default: the installed recipe of --algo: '
+                    'config/train_hover.yaml for PPO, train_sac.yaml, train_a2c.yaml)')
+    tr.add_argument('--algo', choices=list(RECIPES),
+                    help="algorithm; without --config it also picks that algorithm's recipe "
+                    '(default: the config\'s, ppo for the default recipe)')
+    tr.add_argument('--graph', choices=['in-process', 'composed', 'processes', 'external'],
+                    help='where the envs run: in-process (no ROS), composed (the nodes in '
+                    'this process, over real topics), processes (the node executables) or '
+                    "external (nodes already running; keeps the environment's ROS_DOMAIN_ID) "
+                    "(default: the config's)")
+    tr.add_argument('--steps', type=int, help="total timesteps (default: the config's)")
+    tr.add_argument('--n-envs', type=int, help='parallel envs; over the graph each drives its '
+                    "own /quad_i simulator and reward node (default: the config's)")
+    tr.add_argument('--seed', type=int, help='seed of Python, NumPy, torch and the envs, 0 to '
+                    "2**32 - 1 (default: the config's)")
     tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
     tr.add_argument('--resume', metavar='RUN',
                     help="a run folder to continue from its latest checkpoint, with the run's "
@@ -279,13 +325,16 @@ def build_parser() -> argparse.ArgumentParser:
     srv.set_defaults(func=_serve)
     ev = sub.add_parser('eval', help='evaluate a trained policy on held-out seeds')
     ev.add_argument('run', help='run folder written by quad-rl train')
-    ev.add_argument('--episodes', type=int, default=20)
-    ev.add_argument('--first-seed', type=int, default=10000)
+    ev.add_argument('--episodes', type=int, default=20,
+                    help='held-out episodes to fly (default 20)')
+    ev.add_argument('--first-seed', type=int, default=10000,
+                    help='seed of the first of them, the others count on (default 10000)')
     ev.set_defaults(func=_eval)
     ex = sub.add_parser('export', help='write a run\'s final policy as ONNX (normalization '
                         'folded in) with a JSON sidecar, to fly without SB3')
     ex.add_argument('run', help='run folder written by quad-rl train')
-    ex.add_argument('--format', choices=['onnx'], default='onnx')
+    ex.add_argument('--format', choices=['onnx'], default='onnx',
+                    help='the format to write (default and only one: onnx)')
     ex.add_argument('--out', help='the .onnx file (default: RUN/policy.onnx; the sidecar is '
                     'the same name with .json)')
     ex.add_argument('--check', type=int, default=1000, metavar='N',
@@ -293,16 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     ex.set_defaults(func=_export)
     view = sub.add_parser('view', help='serve a running graph to Foxglove over a WebSocket '
                           '(join it by ROS_DOMAIN_ID and namespaces)')
-    view.add_argument('--namespaces', nargs='+', default=['/quad_0'], metavar='NS')
-    view.add_argument('--port', type=int, default=8765)
-    view.add_argument('--host', default='127.0.0.1')
+    view.add_argument('--namespaces', nargs='+', default=['/quad_0'], metavar='NS',
+                      help='the namespaces of the node sets to show (default: /quad_0)')
+    view.add_argument('--port', type=int, default=8765,
+                      help='WebSocket port Foxglove connects to (default 8765)')
+    view.add_argument('--host', default='127.0.0.1',
+                      help='address to listen on (default 127.0.0.1: this machine only)')
     view.add_argument('--rate-hz', type=float, default=30.0,
                       help='samples of each topic served per second (default 30)')
     view.add_argument('--domain', type=int, help='ROS_DOMAIN_ID of the graph (default: '
                       'the environment\'s)')
     view.set_defaults(func=_view)
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
-    bench.add_argument('--steps', type=int, default=3000)
+    bench.add_argument('--steps', type=int, default=3000,
+                       help='control steps per case (default 3000)')
     bench.set_defaults(func=_bench)
     rep = sub.add_parser('report', help='figures and a CSV/Markdown summary of a bag')
     rep.add_argument('bag', help='bag folder written by the recorder')
@@ -310,6 +363,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument('--episode-figures', type=int, default=10,
                      help='one figure for each of the first N episodes (default 10)')
     rep.set_defaults(func=_report)
+    info = sub.add_parser('info', help='what a bag holds: duration, topics with types and '
+                          'counts, episodes with outcome (like ros2 bag info)')
+    info.add_argument('bag', help='bag folder (or its .mcap file)')
+    info.set_defaults(func=_info)
     sub.add_parser('experiment', add_help=False, help="run one of the paper's studies "
                    '(see quad-rl experiment --help)')
     sub.add_parser('robustness', add_help=False, help='policies and the PID under a table of '
@@ -335,7 +392,7 @@ def main(argv=None) -> int:
         return robustness_main(argv[1:])
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
-        return replay_main(argv[1:])
+        return replay_main(argv[1:], prog='quad-rl replay')
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -7,8 +7,10 @@ these dataclasses (see ``quad_rl.ros.params``); YAML files under ``config/`` use
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
+import re
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
@@ -21,12 +23,18 @@ class ConfigError(ValueError):
     expected range."""
 
 
-def field(default: Any, doc: str, **kwargs: Any) -> Any:
-    """A dataclass field with a description (used for ROS parameter descriptors and --help)."""
+def field(default: Any, doc: str, low: float | None = None, high: float | None = None,
+          **kwargs: Any) -> Any:
+    """A dataclass field with a description and, for a number, the inclusive range its
+    ``validate()`` holds it to (``low``/``high``), both for the ROS parameter descriptors
+    (``ros2 param describe``) and --help. ``validate()`` stays the check and the message."""
+    metadata = {'doc': doc}
+    if low is not None or high is not None:
+        metadata['range'] = (low, high)
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default),
-                                 metadata={'doc': doc}, **kwargs)
-    return dataclasses.field(default=default, metadata={'doc': doc}, **kwargs)
+                                 metadata=metadata, **kwargs)
+    return dataclasses.field(default=default, metadata=metadata, **kwargs)
 
 
 def doc_of(cls: type, name: str) -> str:
@@ -113,17 +121,72 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
     return value
 
 
-def load_ros_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
-    """The ``ros__parameters`` of one node from a ROS 2 parameter file (``{}`` if absent)."""
+class _RosYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading numbers as ROS 2's parameter parser does: YAML 1.1 makes
+    ``1e9`` and ``1.0e9`` strings (it wants a dot and a signed exponent), rcl reads them as
+    doubles, and a user's ``episode_s: 1e9`` must mean the same to the CLI as to a node."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$'),
+    list('-+0123456789.'))
+
+
+def read_yaml_mapping(path: str | Path, what: str) -> dict:
+    """A YAML file that must hold a mapping (numbers read as rcl reads them); a one-line
+    ConfigError if it cannot be read or is not a mapping."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.load(path.read_text(), Loader=_RosYamlLoader)
     except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read parameter file {path}: {exc}'.splitlines()[0]) from None
+        raise ConfigError(f'cannot read {what} {path}: {exc}'.splitlines()[0]) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f'{what} {path} is invalid: expected a YAML mapping, got a '
+                          f'{type(data).__name__}')
+    return data
+
+
+def load_ros_yaml(path: str | Path, node: str) -> dict[str, Any]:
+    """The ``ros__parameters`` that a ROS 2 parameter file gives the node ``node``, matched
+    as rcl matches them: ``node`` is its full name (``/quad_0/simulator``; a bare name is in
+    the root namespace); a section key is a full name in which ``/*`` stands for one
+    namespace token and ``/**`` for any number, a key without a leading ``/`` is taken from
+    the root; every matching section applies, later ones over earlier ones (``{}`` if
+    none). So ``/**/simulator:`` reaches every simulator and ``simulator:`` only
+    ``/simulator``."""
+    data = read_yaml_mapping(path, 'parameter file')
+    full = '/' + node.lstrip('/')
+    values: dict[str, Any] = {}
     for key, section in data.items():
-        if key.strip('/').split('/')[-1] in (node_name, '**') and isinstance(section, dict):
-            return dict(section.get('ros__parameters', {}))
-    return {}
+        if isinstance(section, dict) and node_name_matches(str(key), full):
+            params = section.get('ros__parameters', {})
+            if not isinstance(params, dict):
+                raise ConfigError(f'parameter file {path}: {key}.ros__parameters is invalid: '
+                                  f'expected a mapping, got a {type(params).__name__}')
+            values = merge(values, params)
+    return values
+
+
+def merge(base: dict, overrides: dict) -> dict:
+    """``overrides`` merged into a copy of ``base``, mappings key by key."""
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def node_name_matches(key: str, full_name: str) -> bool:
+    """Whether a parameter file's section ``key`` applies to the node ``full_name``."""
+    key = '/' + key.lstrip('/')
+    pattern = ''.join('(/[^/]+)*' if token == '**' else '/[^/]+' if token == '*'
+                      else '/' + re.escape(token) for token in key.split('/')[1:])
+    return re.fullmatch(pattern, full_name) is not None
 
 
 def split_params(values: Mapping[str, Any], classes: tuple[type, ...], where: str) -> tuple:

@@ -15,8 +15,8 @@ import pytest
 import yaml
 from scipy import stats
 
-from quad_rl.config import ConfigError
-from quad_rl.experiments.plan import load_experiment, merge, plan
+from quad_rl.config import ConfigError, merge
+from quad_rl.experiments.plan import load_experiment, plan
 from quad_rl.experiments.results import contrasts, verdict
 from quad_rl.stats import holm, mean_ci, wilson
 from quad_rl.training import EpisodeLog, read_episode_log

@@ -8,8 +8,6 @@ import sys
 from pathlib import Path
 
 from quad_rl.config import ConfigError, require
-from quad_rl.experiments.plan import load_experiment, plan, shipped_names
-from quad_rl.experiments.runner import run_experiment, run_job
 
 
 def main(argv=None, vec_env_factory=None) -> int:
@@ -37,6 +35,9 @@ def main(argv=None, vec_env_factory=None) -> int:
                         help='list the runs and what is left, run nothing')
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
+    # Only now: the grid's modules import torch and the simulator (--help must not wait).
+    from quad_rl.experiments.plan import load_experiment, plan, shipped_names
+    from quad_rl.experiments.runner import RUN_DOMAINS, run_experiment, run_job
     if args.job:
         return run_job(Path(args.job), vec_env_factory)
     try:
@@ -56,6 +57,10 @@ def main(argv=None, vec_env_factory=None) -> int:
             print(f'{len(runs)} runs x {b.steps} steps = {len(runs) * b.steps} training steps, '
                   f'{len(runs) * len(exp.evaluations) * b.eval_episodes} evaluation episodes')
             return 0
+        if args.backend == 'local':
+            print(f'quad-rl experiment: each run on a ROS 2 domain of its own in '
+                  f'{RUN_DOMAINS.start}..{RUN_DOMAINS.stop - 1} (its job.log names it)',
+                  flush=True)
         return run_experiment(exp, budget, Path(args.out), args.jobs, backend=args.backend,
                               address=args.address)
     except ConfigError as exc:

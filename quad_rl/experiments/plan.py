@@ -4,14 +4,11 @@ config and its folder."""
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import itertools
 from pathlib import Path
 
-import yaml
-
-from quad_rl.config import ConfigError, field, from_mapping, require
+from quad_rl.config import ConfigError, field, from_mapping, merge, read_yaml_mapping, require
 from quad_rl.paths import config_dir
 from quad_rl.train_config import TrainConfig
 
@@ -123,17 +120,6 @@ class Run:
         return (self.directory / 'result.json').exists()
 
 
-def merge(base: dict, overrides: dict) -> dict:
-    """``overrides`` merged into a copy of ``base``, mappings key by key."""
-    out = copy.deepcopy(base)
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
-
-
 def shipped_names() -> list[str]:
     """The names of the studies under config/experiments/."""
     return sorted(p.stem for p in (config_dir() / 'experiments').glob('*.yaml'))
@@ -152,18 +138,9 @@ def resolve_config_path(name_or_path: str) -> Path:
                       f'of {", ".join(shipped_names())}')
 
 
-def _read_yaml(path: Path, what: str) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read {what} {path}: {exc}'.splitlines()[0]) from None
-    require(isinstance(data, dict), what, str(path), 'a YAML mapping')
-    return data
-
-
 def load_experiment(path: str | Path) -> ExperimentConfig:
     path = resolve_config_path(str(path))
-    exp = from_mapping(ExperimentConfig, _read_yaml(path, 'experiment config'))
+    exp = from_mapping(ExperimentConfig, read_yaml_mapping(path, 'experiment config'))
     exp.axes = {axis: [from_mapping(Level, level, f'axes.{axis}') for level in levels]
                 for axis, levels in exp.axes.items()}
     exp.budgets = {name: from_mapping(Budget, b, f'budgets.{name}')
@@ -204,8 +181,8 @@ def plan(exp: ExperimentConfig, budget_name: str, out: Path) -> list[Run]:
     for variant in itertools.product(*exp.axes.values()):
         bases = [level.base for level in variant if level.base]
         require(len(bases) <= 1, 'base', bases, 'at most one axis level with a base')
-        data = merge(_read_yaml(config_dir() / (bases[0] if bases else exp.base),
-                                'training config'), exp.train)
+        data = merge(read_yaml_mapping(config_dir() / (bases[0] if bases else exp.base),
+                                       'training config'), exp.train)
         for level in variant:
             data = merge(data, level.train)
         data = merge(data, budget.train)

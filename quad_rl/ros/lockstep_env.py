@@ -55,7 +55,8 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
                  reward: RewardConfig | None = None, mode: str = 'composed',
                  namespace: str = '', context=None, peer_timeout_s: float = 10.0,
                  step_timeout_s: float = 1.5, log_dir=None, disturbance: dict | None = None,
-                 on_node_loss: str = 'stop', node_wait_s: float = 30.0):
+                 on_node_loss: str = 'stop', node_wait_s: float = 30.0,
+                 publish_clock: bool = True):
         super().__init__()
         if on_node_loss not in NODE_LOSS_POLICIES:
             raise ValueError(f'on_node_loss={on_node_loss!r} is invalid: expected one of '
@@ -81,7 +82,8 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
         self.node = Node('learner', context=context, **ns)
         self.executor = EventsExecutor(context=context)
         self.executor.add_node(self.node)
-        params = node_set_parameters(self.task.cfg, self.sim_cfg, reward, disturbance)
+        params = node_set_parameters(self.task.cfg, self.sim_cfg, reward, disturbance,
+                                     publish_clock)
         self.reward_mode = params['reward']['mode']
         self.peers = Peers(self.node, params, mode, self.executor, log_dir)
         self._continue_graph = False
@@ -397,13 +399,15 @@ def env_namespaces(cfg: TrainConfig) -> list[str]:
 def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> LockstepVecEnv:
     """The training envs of a graph run (quad_rl.training.VecEnvFactory): ``cfg.n_envs``
     LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of the i-th
-    of env_namespaces(cfg), started per ``cfg.graph``."""
+    of env_namespaces(cfg), started per ``cfg.graph``; the first env's simulator is the
+    graph's one /clock (docs/design.md §3)."""
     task, sim, reward = cfg.configs()
 
-    def make(namespace: str):
+    def make(namespace: str, publish_clock: bool):
         return lambda: LockstepHoverEnv(
             task, sim, reward, mode=cfg.graph, namespace=namespace,
             log_dir=log_dir, disturbance=cfg.disturbance or None,
             on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
-            step_timeout_s=cfg.step_timeout_s)
-    return LockstepVecEnv([make(ns) for ns in env_namespaces(cfg)])
+            step_timeout_s=cfg.step_timeout_s, publish_clock=publish_clock)
+    namespaces = env_namespaces(cfg)
+    return LockstepVecEnv([make(ns, ns == namespaces[0]) for ns in namespaces])

@@ -34,12 +34,14 @@ PEER_NODES = {'simulator': SimulatorNode, 'reward': RewardNode, 'disturbance': D
 
 
 def node_set_parameters(task: HoverTaskConfig, sim: SimConfig, reward: RewardConfig | None,
-                        disturbance: dict | None) -> dict[str, dict]:
+                        disturbance: dict | None, publish_clock: bool = True
+                        ) -> dict[str, dict]:
     """The parameters of one env's node set (simulator, reward, and disturbance when
     ``disturbance`` holds its parameters), by node name: what the env gives the nodes it
     starts, and what ``quad-rl serve`` gives those it starts for a learner elsewhere."""
     sim_params = {f.name: getattr(sim, f.name) for f in dataclasses.fields(SimConfig)}
     sim_params['wait_for_disturbance'] = bool(disturbance)
+    sim_params['publish_clock'] = publish_clock  # one simulator per graph: docs/design.md §3
     reward = dataclasses.replace(reward or RewardConfig(mode='env'),
                                  target_position_m=list(task.target_position_m),
                                  dt_s=sim.ctrl_dt_s)
@@ -185,15 +187,24 @@ class Peers:
 
 
 def serve(params: dict[str, dict], namespaces: list[str], log_dir: Path, stop: Callable,
-          restart: bool = True, say: Callable = print) -> int:
+          restart: bool = True, say: Callable = print, clock_namespace: str | None = None
+          ) -> int:
     """``quad-rl serve``: start the node set of each namespace (its processes' logs in
     ``log_dir/<namespace>/``) for a learner that runs elsewhere (graph external), and keep
     them running until ``stop()``: a node that exits is started again (same command) unless
     ``restart`` is false; one that exits with status 2 (a bad parameter) ends the serve.
-    Returns the exit status (0 when stopped)."""
+    The simulator of ``clock_namespace`` alone publishes /clock (the learner's first env's,
+    wherever it is served). Returns the exit status (0 when stopped)."""
     env = ros_environment()
+
+    def params_of(ns: str) -> dict[str, dict]:
+        if clock_namespace is None:
+            return params
+        return dict(params, simulator=dict(params['simulator'],
+                                           publish_clock=ns == clock_namespace))
     commands = {f'{ns.rstrip("/")}/{name}': (cmd, log_dir / ns.strip('/'))
-                for ns in namespaces for name, cmd in node_set_commands(params, ns).items()}
+                for ns in namespaces
+                for name, cmd in node_set_commands(params_of(ns), ns).items()}
     with node_processes([], env) as procs:  # stops whatever the list holds on exit
         running = {}
         for fqn, (cmd, logs) in commands.items():

@@ -24,6 +24,7 @@ from quad_rl.config import ConfigError
 from quad_rl.physics import QuadState
 from quad_rl.reward import NUM_EVALUATORS, RewardOutput
 from quad_rl.ros import cdr
+from quad_rl.ros.runtime import wall_timer
 
 # -- names (relative to the graph's namespace, except /clock) -----------------------------
 
@@ -207,7 +208,7 @@ def rotor_message(rad_s, stamp: Time, msg: JointState | None = None) -> JointSta
 
 
 def parameter(name: str, value) -> Parameter:
-    """A typed rcl_interfaces Parameter (int, float, bool, str or list of floats)."""
+    """A typed rcl_interfaces Parameter (int, float, bool, str, list of str or of floats)."""
     pv = ParameterValue()
     if isinstance(value, bool):
         pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
@@ -217,6 +218,8 @@ def parameter(name: str, value) -> Parameter:
         pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
     elif isinstance(value, str):
         pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+    elif value and all(isinstance(v, str) for v in value):
+        pv.type, pv.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, list(value)
     else:
         pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
         pv.double_array_value = [float(v) for v in value]
@@ -289,7 +292,7 @@ class ResetCall:
         self.answer_s, self.attempts_left = answer_s, attempts
         self.future = Future()
         self._call = None
-        self._timer = node.create_timer(min(0.05, answer_s), self._check)
+        self._timer = wall_timer(node, min(0.05, answer_s), self._check)
         self._node = node
         self._send()
 

@@ -3,12 +3,15 @@ docs/design.md §6), with a one-line error and exit status 2 for a bad parameter
 
 from __future__ import annotations
 
+import sys
 import time
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from quad_rl.config import ConfigError
+from quad_rl.ros.params import warn_unmatched_sections
 
 # How often spin() looks at the futures, stop() and the deadline, s.
 SLICE_S = 0.05
@@ -42,6 +45,13 @@ def spin(nodes, context=None, timeout_s: float | None = None, stop=None) -> None
         executor.shutdown()
 
 
+def wall_timer(node, period_s: float, callback):
+    """A timer on the steady clock: the nodes' timers wait for peers, flush files and resend
+    answers, all in wall time, so ``use_sim_time:=true`` (rclpy's parameter on every node)
+    must not stop them until /clock moves, nor tie them to it."""
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
     """Poll ``condition`` (a DDS matching count, say: it needs no executor) until it holds."""
     deadline = time.monotonic() + timeout_s
@@ -62,6 +72,7 @@ def run_node(factory, args=None, serve=None) -> int:
         rclpy.logging.get_logger('quad_rl').error(str(exc))
         rclpy.try_shutdown()
         return 2
+    warn_unmatched_sections(node, list(sys.argv if args is None else args))
     status = 0
     try:
         (serve or (lambda n: spin([n])))(node)

@@ -25,11 +25,12 @@ from std_msgs.msg import String
 from quad_rl.bags.topics import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES,
                                  BagError, default_bag_name, episode_record_stamp_ns,
                                  header_stamp_ns, string_data)
+from quad_rl.bags.index import describe_missed
 from quad_rl.bags.writer import BagWriter
 from quad_rl.config import ConfigError, field, require
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import LATCHED_QOS, RECORDER_MATCHED
-from quad_rl.ros.runtime import run_node
+from quad_rl.ros.runtime import run_node, wall_timer
 
 
 @dataclasses.dataclass
@@ -43,14 +44,18 @@ class RecorderConfig:
     out_dir: str = field('bags', 'Folder that receives the bag folder.')
     name: str = field('', 'Bag folder name (empty = rosbag2_<date>-<time>).')
     compression: str = field('zstd', 'MCAP chunk compression: none or zstd.')
-    split_size_mb: float = field(0.0, 'Start a new .mcap file past this size, MB (0 = never).')
-    split_duration_s: float = field(0.0, 'Start a new .mcap file after this much bag (sim) '
-                                    'time, s (0 = never).')
-    chunk_kb: int = field(256, 'Close and flush an MCAP chunk at this size, KiB.')
+    split_size_mb: float = field(0.0, low=0.0,
+                                 doc='Start a new .mcap file past this size, MB (0 = never).')
+    split_duration_s: float = field(0.0, low=0.0,
+                                    doc='Start a new .mcap file after this much bag (sim) '
+                                        'time, s (0 = never).')
+    chunk_kb: int = field(256, low=1,
+                          doc='Close and flush an MCAP chunk at this size, KiB.')
     flush_period_s: float = field(1.0, 'Close and flush the open chunk this often (wall '
                                   'time), s: the most a kill -9 loses.')
-    qos_depth: int = field(1000, 'Subscription history depth, so a burst is not overwritten '
-                           'before it is written.')
+    qos_depth: int = field(1000, low=1,
+                           doc='Subscription history depth, so a burst is not overwritten '
+                               'before it is written.')
 
     def validate(self) -> None:
         require(all(isinstance(n, str) for n in self.namespaces) and self.namespaces,
@@ -120,7 +125,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
-        self.cfg = declare_config(self, RecorderConfig)
+        self.cfg = declare_config(self, RecorderConfig, read_only=True)
         reject_unknown_parameters(self)
         topics = resolve_topics(self.cfg)
         self._last_stamp: dict[str, int] = {}
@@ -146,13 +151,13 @@ class RecorderNode(Node):
         except (BagError, OSError) as exc:
             raise ConfigError(f'cannot record to {self.path}: {exc}') from None
         self._pending: dict[str, tuple[str, float, list]] = {}
-        self.create_timer(min(self.cfg.flush_period_s, 0.1), self._add_pending)
-        self.create_timer(self.cfg.flush_period_s, self._flush)
+        wall_timer(self, min(self.cfg.flush_period_s, 0.1), self._add_pending)
+        wall_timer(self, self.cfg.flush_period_s, self._flush)
         # Who is recorded, latched: a graph can wait for the recorder before it starts, since a
         # recorder that matches a publisher late misses what came before (as ros2 bag does).
         self._matched_pub = self.create_publisher(String, RECORDER_MATCHED, LATCHED_QOS)
         self._matched: dict[str, int] | None = None
-        self.create_timer(0.05, self._publish_matched)
+        wall_timer(self, 0.05, self._publish_matched)
         self.get_logger().info(f'recording {len(topics)} topics of namespaces '
                                f'{self.cfg.namespaces} to {self.path}')
 
@@ -208,9 +213,11 @@ class RecorderNode(Node):
             writer.close()
             episodes = len(writer.episodes.entries())
             # The context may be gone (SIGINT): a plain logger still prints.
-            rclpy.logging.get_logger('recorder').info(
-                f'wrote {sum(writer.counts.values())} messages, {episodes} episode(s) to '
-                f'{writer.path}')
+            log = rclpy.logging.get_logger('recorder')
+            log.info(f'wrote {sum(writer.counts.values())} messages, {episodes} episode(s) to '
+                     f'{writer.path}')
+            for line in describe_missed(writer.episodes.missed()):
+                log.warning(f'not in the bag: {line}')
         return super().destroy_node()
 
 
