@@ -36,11 +36,14 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-ray-pip</exec_depend>  <!-- the experiments ray backend -->
+  <exec_depend>python3-onnxruntime-pip</exec_depend>  <!-- ONNX policies on the controller -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>  <!-- quad-rl view -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-flake8</test_depend>
   <test_depend>python3-mcap-ros2-support-pip</test_depend>
   <test_depend>python3-statsmodels-pip</test_depend>
+  <test_depend>python3-tensorboard-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

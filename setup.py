@@ -17,6 +17,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml')
          + glob('config/*.xml.in')),
         ('share/' + package_name + '/config/experiments', glob('config/experiments/*.yaml')),
+        ('share/' + package_name + '/config/foxglove', glob('config/foxglove/*.json')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
     install_requires=['setuptools'],
@@ -34,6 +35,7 @@ setup(
             'reward = quad_rl.ros.nodes.reward:main',
             'recorder = quad_rl.ros.nodes.recorder:main',
             'replay = quad_rl.ros.nodes.replay:main',
+            'viewer = quad_rl.ros.nodes.viewer:main',
             'learner = quad_rl.cli:learner_main',
             'quad-rl = quad_rl.cli:main',
         ],

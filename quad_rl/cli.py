@@ -27,6 +27,29 @@ def make_vec_env(cfg, log_dir: Path):
     return graph_vec_env(cfg, log_dir)
 
 
+def make_env(graph: str = 'in-process', namespace: str = '', task: dict | None = None,
+             sim: dict | None = None, reward: dict | None = None,
+             disturbance: dict | None = None, **graph_options):
+    """The env of ``gymnasium.make('quad_rl/Hover-v0', ...)``: the hover task with the
+    overrides of a training YAML's ``task``, ``sim``, ``reward`` (default mode env) and
+    ``disturbance`` sections, in process (``quad_rl.hover_env.HoverEnv``) or over the graph
+    (``quad_rl.ros.lockstep_env.LockstepHoverEnv`` with its simulator and reward nodes under
+    ``namespace``; ``graph_options`` are its keyword arguments, e.g. ``step_timeout_s``)."""
+    from quad_rl.train_config import TrainConfig
+    cfg = TrainConfig(graph=graph, task=task or {}, sim=sim or {},
+                      reward=reward or {'mode': 'env'}, disturbance=disturbance or {})
+    cfg.validate()
+    if graph == 'in-process':
+        if namespace or graph_options:
+            raise ConfigError(f'namespace={namespace!r}, {graph_options} are invalid in '
+                              'process: expected them only with a graph')
+        from quad_rl.evaluation import in_process_env
+        return in_process_env(cfg)
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
+    return LockstepHoverEnv(*cfg.configs(), mode=graph, namespace=namespace,
+                            disturbance=cfg.disturbance or None, **graph_options)
+
+
 def _fly(args) -> int:
     from quad_rl.paths import config_dir
     from quad_rl.physics import SimConfig
@@ -65,22 +88,31 @@ def _fly(args) -> int:
 
 
 def train_config(args):
-    """The checked TrainConfig of ``quad-rl train``: --config (default: the recipe of --algo)
-    with the options over it."""
+    """The checked TrainConfig of ``quad-rl train`` and the changes it makes to a resumed run:
+    with --resume the run's own config.yaml (the options that may change applied, see
+    resume_config), else --config (default: the recipe of --algo) with the options over it
+    and no changes."""
     from quad_rl.paths import config_dir
-    from quad_rl.train_config import load_train_config
+    from quad_rl.train_config import load_train_config, resume_config
     namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
         if args.namespaces else {'n_envs': args.n_envs}
+    overrides = {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
+                 'total_timesteps': args.steps, **namespaces}
+    if args.resume:
+        if args.config:
+            raise ConfigError(f'--config {args.config} cannot be given with --resume: a '
+                              "resumed run uses its own config.yaml")
+        return resume_config(args.resume, overrides)
     return load_train_config(args.config or config_dir() / RECIPES[args.algo or 'ppo'],
-                             {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
-                              'total_timesteps': args.steps, **namespaces})
+                             overrides), {}
 
 
 def _train(args) -> int:
     from quad_rl.processes import NodeLost, apply_ros_environment
+    from quad_rl.train_config import record_resume
     from quad_rl.training import request_stop, run_dir_for, train
 
-    cfg = train_config(args)
+    cfg, changes = train_config(args)
     if cfg.graph != 'in-process':  # an external graph is found where the user started it
         _cross_hosts(args.peers)
         apply_ros_environment(choose_domain=cfg.graph != 'external', announce='quad-rl train')
@@ -91,6 +123,10 @@ def _train(args) -> int:
     print(f'training {cfg.algo.upper()} for {cfg.total_timesteps} steps on the hover task '
           f'({cfg.graph}, {cfg.n_envs} env(s))')
     run_dir = Path(args.resume) if args.resume else run_dir_for(cfg, Path(args.out))
+    if changes:
+        record_resume(run_dir, changes)
+        print('resumed with ' + ', '.join(f'{k} {a} -> {b}' for k, (a, b) in changes.items())
+              + f' (recorded in {run_dir / "resumes.yaml"})')
     record = cfg.graph != 'in-process' and not args.no_record
     recorder: contextlib.AbstractContextManager = contextlib.nullcontext()
     if record:
@@ -168,6 +204,31 @@ def _eval(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from quad_rl.export import export_onnx, onnx_deviation, recorded_observations
+
+    onnx, sidecar = export_onnx(Path(args.run), args.out)
+    observations = recorded_observations(Path(args.run), args.check)
+    print(f'wrote {onnx} and {sidecar}; on {len(observations)} observations of the policy '
+          'flying its held-out starts, the largest |ONNX action - SB3 action| is '
+          f'{onnx_deviation(Path(args.run), onnx, observations):.2e}')
+    return 0
+
+
+def _view(args) -> int:
+    from quad_rl.processes import apply_ros_environment
+    from quad_rl.ros.nodes.viewer import run
+
+    domain = args.domain if args.domain is not None else os.environ.get('ROS_DOMAIN_ID') or None
+    if domain is None:
+        raise ConfigError('the graph to join is not given: expected --domain N or '
+                          'ROS_DOMAIN_ID (the one the graph to watch was started with)')
+    apply_ros_environment(int(domain))
+    ns = ', '.join(f'"{n}"' for n in args.namespaces)
+    return run(['--ros-args', '-p', f'namespaces:=[{ns}]', '-p', f'port:={args.port}', '-p',
+                f'host:={args.host}', '-p', f'rate_hz:={args.rate_hz}'])
+
+
 def _bench(args) -> int:
     from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.bench import run_benchmarks
@@ -237,7 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--seed', type=int, help='seed of Python, NumPy, torch and the envs, 0 to '
                     "2**32 - 1 (default: the config's)")
     tr.add_argument('--out', default='runs', help='parent of the run folder (default: runs)')
-    tr.add_argument('--resume', help='a run folder to continue from its latest checkpoint')
+    tr.add_argument('--resume', metavar='RUN',
+                    help="a run folder to continue from its latest checkpoint, with the run's "
+                    'own config.yaml; --steps, --graph and --namespaces may change it '
+                    '(recorded in RUN/resumes.yaml), any other flag that differs is refused')
     tr.add_argument('--no-record', action='store_true',
                     help='do not record the graph\'s topics to a bag (default: record)')
     tr.add_argument('--namespaces', nargs='+', metavar='NS',
@@ -266,6 +330,29 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument('--first-seed', type=int, default=10000,
                     help='seed of the first of them, the others count on (default 10000)')
     ev.set_defaults(func=_eval)
+    ex = sub.add_parser('export', help='write a run\'s final policy as ONNX (normalization '
+                        'folded in) with a JSON sidecar, to fly without SB3')
+    ex.add_argument('run', help='run folder written by quad-rl train')
+    ex.add_argument('--format', choices=['onnx'], default='onnx',
+                    help='the format to write (default and only one: onnx)')
+    ex.add_argument('--out', help='the .onnx file (default: RUN/policy.onnx; the sidecar is '
+                    'the same name with .json)')
+    ex.add_argument('--check', type=int, default=1000, metavar='N',
+                    help='compare ONNX and SB3 actions on N observations (default 1000)')
+    ex.set_defaults(func=_export)
+    view = sub.add_parser('view', help='serve a running graph to Foxglove over a WebSocket '
+                          '(join it by ROS_DOMAIN_ID and namespaces)')
+    view.add_argument('--namespaces', nargs='+', default=['/quad_0'], metavar='NS',
+                      help='the namespaces of the node sets to show (default: /quad_0)')
+    view.add_argument('--port', type=int, default=8765,
+                      help='WebSocket port Foxglove connects to (default 8765)')
+    view.add_argument('--host', default='127.0.0.1',
+                      help='address to listen on (default 127.0.0.1: this machine only)')
+    view.add_argument('--rate-hz', type=float, default=30.0,
+                      help='samples of each topic served per second (default 30)')
+    view.add_argument('--domain', type=int, help='ROS_DOMAIN_ID of the graph (default: '
+                      'the environment\'s)')
+    view.set_defaults(func=_view)
     bench = sub.add_parser('bench', help='control steps/s of the core, the env and the graph')
     bench.add_argument('--steps', type=int, default=3000,
                        help='control steps per case (default 3000)')

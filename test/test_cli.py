@@ -65,7 +65,7 @@ def test_help_imports_none_of_the_heavy_modules(command):
                                           ('sac', 'train_sac.yaml'),
                                           ('a2c', 'train_a2c.yaml')])
 def test_algo_without_config_trains_that_algorithms_recipe(algo, recipe):
-    cfg = train_config(build_parser().parse_args(['train', '--algo', algo]))
+    cfg, _ = train_config(build_parser().parse_args(['train', '--algo', algo]))
     shipped = yaml.safe_load((share_dir() / 'config' / recipe).read_text())
     assert shipped['algo'] == cfg.algo == algo
     assert cfg.hyperparameters == shipped['hyperparameters']

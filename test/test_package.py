@@ -18,6 +18,8 @@ KEYS = {
     'pybullet': 'python3-pybullet-pip', 'rosbags': 'python3-rosbags-pip',
     'mcap': 'python3-mcap-pip', 'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'statsmodels': 'python3-statsmodels-pip', 'ray': 'python3-ray-pip',
+    'onnxruntime': 'python3-onnxruntime-pip', 'foxglove': 'python3-foxglove-sdk-pip',
+    'tensorboard': 'python3-tensorboard-pip',
     'pytest': 'python3-pytest',
     'flake8': 'python3-flake8',
 }

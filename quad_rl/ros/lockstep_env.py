@@ -18,10 +18,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from std_msgs.msg import String
 
 from quad_rl.bags.topics import episode_end_record
-from quad_rl.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
-from quad_rl.reward import RewardConfig
+from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.peers import Peers, node_set_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
                                   LockstepClient, env_namespace, state_of)
@@ -29,7 +29,7 @@ from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
 
 
-class LockstepHoverEnv(gym.Env):
+class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
     """The hover task of :class:`quad_rl.hover_env.HoverEnv`, with the simulator and the
     reward node on the other side of real topics: in this process on one executor
     (``composed``), as the installed executables (``processes``), or already running
@@ -84,6 +84,7 @@ class LockstepHoverEnv(gym.Env):
         self.executor.add_node(self.node)
         params = node_set_parameters(self.task.cfg, self.sim_cfg, reward, disturbance,
                                      publish_clock)
+        self.reward_mode = params['reward']['mode']
         self.peers = Peers(self.node, params, mode, self.executor, log_dir)
         self._continue_graph = False
         self._episode_start_ns: int | None = None
@@ -239,10 +240,7 @@ class LockstepHoverEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        # Draws in the same order as HoverEnv, so one seed gives one start in both.
-        start = self.task.start_position(self.np_random)
-        sim_seed = int(self.np_random.integers(2**31))
-        self._episode += 1
+        start, sim_seed = self._begin_episode()
         for attempt in range(3):
             if self.peers.lost:  # on_node_loss wait or restart: the lost node must answer
                 back = self.peers.await_return(self.on_node_loss, self.node_wait_s,
@@ -314,6 +312,7 @@ class LockstepHoverEnv(gym.Env):
                              'finite numbers in [-1, 1]')
         if self.peers.lost:
             raise RuntimeError('the episode was cut short (a node went quiet): call reset()')
+        self._record_action(action)
         self._action = action
         self._waiting = Future()
         self._command = self.client.command(self.task.rotor_speeds_rad_s(action), self._stamp)
@@ -331,6 +330,9 @@ class LockstepHoverEnv(gym.Env):
         truncated = not terminated and self._steps >= self.task.max_steps
         info = self.task.info(state)
         info['env_reward'] = reward['env_reward']
+        if self.reward_mode in ATTENTION_MODES:
+            info['reward_weights'] = np.array([reward[f'weight_{i}']
+                                               for i in range(NUM_EVALUATORS)])
         obs = self.task.observe(state, self._action)
         self._last_obs, self._last_info = obs, info
         return obs, float(reward['reward']), terminated, truncated, info

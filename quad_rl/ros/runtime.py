@@ -62,7 +62,9 @@ def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
     return True
 
 
-def run_node(factory, args=None) -> int:
+def run_node(factory, args=None, serve=None) -> int:
+    """Make the node and spin it (``serve(node)`` instead where given) until it is done or
+    interrupted; a bad parameter is one error line and status 2."""
     rclpy.init(args=args)
     try:
         node = factory()
@@ -73,7 +75,7 @@ def run_node(factory, args=None) -> int:
     warn_unmatched_sections(node, list(sys.argv if args is None else args))
     status = 0
     try:
-        spin([node])
+        (serve or (lambda n: spin([n])))(node)
         status = getattr(node, 'exit_status', 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
