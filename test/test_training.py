@@ -168,11 +168,12 @@ def test_a_run_killed_and_resumed_ends_as_the_run_never_stopped(tmp_path, algo, 
 
 
 @pytest.mark.slow
-def test_a_run_killed_and_resumed_over_the_graph_ends_as_before(ros_env, tmp_path):
+@pytest.mark.parametrize('algo', ['ppo', 'sac'])
+def test_a_run_killed_and_resumed_over_the_graph_ends_as_before(ros_env, tmp_path, algo):
     # The same over the composed graph: the episodes in flight are replayed over topics by
     # fresh simulator and reward nodes; the whole run is the in-process one (parity).
-    whole, cut = killed_and_resumed(tmp_path, 'ppo', graph_vec_env)
-    a, b = learned(whole, 'ppo'), learned(cut, 'ppo')
+    whole, cut = killed_and_resumed(tmp_path, algo, graph_vec_env)
+    a, b = learned(whole, algo), learned(cut, algo)
     for part in a:
         assert same(a[part], b[part]), part
 
