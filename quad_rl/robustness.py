@@ -10,11 +10,9 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-
-from typing import TYPE_CHECKING
 
 from quad_rl.config import ConfigError, require
 from quad_rl.files import write_atomically
@@ -88,28 +86,16 @@ class Flyer:
 
 
 def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
-    """The run's final policy in its own env, its VecNormalize statistics applied; named
-    ``label`` (default: the run folder's name)."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    """The run's final policy in its own env (PolicyPilot: deterministic, its VecNormalize
+    statistics applied); named ``label`` (default: the run folder's name)."""
     from quad_rl.evaluation import in_process_env
-    from quad_rl.train_config import algorithm_class, load_train_config
+    from quad_rl.pilot import PolicyPilot
     require((run_dir / 'final.zip').is_file(), 'run', str(run_dir),
             'a training run folder with final.zip')
-    cfg = load_train_config(run_dir / 'config.yaml')
-    model = algorithm_class(cfg.algo).load(str(run_dir / 'final.zip'), device='cpu')
-    norm = None
-    stats_path = run_dir / 'final_vecnormalize.pkl'
-    if stats_path.exists():
-        env = in_process_env(cfg)
-        norm = VecNormalize.load(str(stats_path), DummyVecEnv([lambda: env]))
-        norm.training, norm.norm_reward = False, False
-        env.close()
-
-    def act(env, obs):
-        o = norm.normalize_obs(obs) if norm is not None else obs
-        return model.predict(o, deterministic=True)[0]
+    pilot = PolicyPilot(run_dir)
     return Flyer(label or run_dir.name,
-                 lambda d: in_process_env(dataclasses.replace(cfg, disturbance=d)), act)
+                 lambda d: in_process_env(dataclasses.replace(pilot.cfg, disturbance=d)),
+                 lambda env, obs: pilot.act(obs))
 
 
 def pid_flyer(cfg: TrainConfig) -> Flyer:
