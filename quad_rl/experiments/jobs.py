@@ -1,6 +1,6 @@
 """One run of a study as a process: its job file, a ROS domain of this host for it, and the
-child process (``quad-rl experiment --job``) that trains and evaluates it. Both backends of
-the grid start runs through here."""
+child process (``quad-rl experiment --job``) that trains and evaluates it; and the loop that
+keeps a backend's runs going. Both backends of the grid start runs through here."""
 
 from __future__ import annotations
 
@@ -53,3 +53,53 @@ def start_job(run_dir: Path, domain: int) -> subprocess.Popen:
 
 def as_mapping(cfg: TrainConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+class Pool:
+    """Where a study's runs go (a backend): at most ``jobs`` in flight. ``run`` starts the
+    pending runs as room frees, reports each that ends, and on Ctrl-C / SIGTERM (``stopping``
+    no longer empty) starts no more and asks those in flight to stop at a checkpoint; a
+    backend says how to launch, collect and stop its runs."""
+
+    jobs: int
+
+    def describe(self) -> str:
+        raise NotImplementedError
+
+    def in_flight(self) -> int:
+        raise NotImplementedError
+
+    def launch(self, run: Run, evaluations: dict, report) -> bool:
+        """Start ``run`` (its job file written); False when it cannot start yet."""
+        raise NotImplementedError
+
+    def collect(self) -> list[tuple[Run, int | None, str]]:
+        """The runs that ended since the last call (waiting a moment for one), each with its
+        exit status (None when it did not give one) and how to say it."""
+        raise NotImplementedError
+
+    def stop_all(self) -> None:
+        """Ask every run in flight to stop at a checkpoint."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def run(self, pending: list[Run], evaluations: dict, report, stopping: list) -> list[Run]:
+        """Every pending run to its end (or its stop); the runs that failed."""
+        failed, queue, asked = [], list(pending), False
+        while queue or self.in_flight():
+            if stopping and not asked:
+                asked = True
+                queue.clear()
+                self.stop_all()
+            while (queue and self.in_flight() < self.jobs
+                   and self.launch(queue[0], evaluations, report)):
+                queue.pop(0)
+            for run, code, why in self.collect():
+                if code == 0:
+                    report.finished(run)
+                elif not stopping:
+                    failed.append(run)
+                    report.failed(run, why)
+        return failed

@@ -14,14 +14,14 @@ import time
 from pathlib import Path
 
 from quad_rl.config import ConfigError
-from quad_rl.experiments.jobs import start_job, take_run_domain, write_job
+from quad_rl.experiments.jobs import Pool, start_job, take_run_domain, write_job
 from quad_rl.experiments.plan import Run
 
 # How many times Ray starts a run again whose worker died (the run resumes from its
 # checkpoint); a run whose own process fails is not retried: its job.log says why.
 RETRIES = 2
 # The file in a run's folder that tells its task to stop the run at a checkpoint: the driver
-# writes it on Ctrl-C / SIGTERM, a task removes it when it starts.
+# writes it on Ctrl-C / SIGTERM, and removes it before it submits the run and once it ended.
 STOP_FILE = 'stop'
 POLL_S = 0.2
 # Where Ray keeps the token of the clusters started on this host (token authentication).
@@ -33,16 +33,12 @@ def run_task(run_dir: str) -> int:
     import ray
     directory = Path(run_dir)
     stop = directory / STOP_FILE
-
-    def wanted_stop() -> bool:
-        return stop.exists()
-
     while (lease := take_run_domain()) is None:  # every run domain of this host taken
-        if wanted_stop():
+        if stop.exists():
             return 130
         time.sleep(POLL_S)
     try:
-        if wanted_stop():
+        if stop.exists():
             return 130
         node = ray.get_runtime_context().get_node_id()
         with open(directory / 'job.log', 'a') as log:
@@ -51,7 +47,7 @@ def run_task(run_dir: str) -> int:
         proc = start_job(directory, lease.domain)
         try:
             while proc.poll() is None:
-                if wanted_stop():
+                if stop.exists():
                     proc.send_signal(signal.SIGINT)  # it checkpoints, then exits 130
                     return proc.wait()
                 time.sleep(POLL_S)
@@ -63,7 +59,7 @@ def run_task(run_dir: str) -> int:
         lease.release()
 
 
-class RayPool:
+class RayPool(Pool):
     """Runs as Ray tasks, at most ``jobs`` in flight (default: the cluster's CPUs)."""
 
     def __init__(self, address: str | None, jobs: int | None):
@@ -91,6 +87,7 @@ class RayPool:
         self.jobs = jobs or cpus
         self.nodes = len([n for n in ray.nodes() if n.get('Alive')])
         self.task = ray.remote(num_cpus=1, max_retries=RETRIES)(run_task)
+        self.flying: dict = {}  # Ray object ref -> its run
 
     def describe(self) -> str:
         where = (f'the Ray cluster at {self.address}' if self.address
@@ -98,36 +95,34 @@ class RayPool:
         dashboard = f', dashboard http://{self.dashboard}' if self.dashboard else ''
         return f'{self.jobs} at a time on {where} ({self.nodes} node(s){dashboard})'
 
-    def run(self, pending: list[Run], evaluations: dict, report, stopping: list) -> list[Run]:
+    def in_flight(self) -> int:
+        return len(self.flying)
+
+    def launch(self, run: Run, evaluations: dict, report) -> bool:
+        write_job(run, evaluations)
+        (run.directory / STOP_FILE).unlink(missing_ok=True)
+        self.flying[self.task.remote(str(run.directory))] = run
+        return True
+
+    def collect(self) -> list[tuple[Run, int | None, str]]:
         ray = self.ray
-        failed, queue, flying, asked = [], list(pending), {}, False
-        while queue or flying:
-            if stopping and not asked:  # every run in flight stops at a checkpoint
-                asked = True
-                queue.clear()
-                for run in flying.values():
-                    (run.directory / STOP_FILE).touch()
-            while queue and len(flying) < self.jobs:
-                run = queue.pop(0)
-                write_job(run, evaluations)
-                (run.directory / STOP_FILE).unlink(missing_ok=True)
-                flying[self.task.remote(str(run.directory))] = run
-            done, _ = ray.wait(list(flying), num_returns=1, timeout=POLL_S)
-            for ref in done:
-                run = flying.pop(ref)
-                try:
-                    code = ray.get(ref)
-                except ray.exceptions.RayError as exc:  # retries spent, or the node gone
-                    code, why = None, f'{type(exc).__name__}: {str(exc).splitlines()[0]}'
-                else:
-                    why = f'exit {code}'
-                (run.directory / STOP_FILE).unlink(missing_ok=True)
-                if code == 0:
-                    report.finished(run)
-                elif not stopping:
-                    failed.append(run)
-                    report.failed(run, why)
-        return failed
+        done, _ = ray.wait(list(self.flying), num_returns=1, timeout=POLL_S)
+        ended = []
+        for ref in done:
+            run = self.flying.pop(ref)
+            try:
+                code = ray.get(ref)
+            except ray.exceptions.RayError as exc:  # retries spent, or the node gone
+                code, why = None, f'{type(exc).__name__}: {str(exc).splitlines()[0]}'
+            else:
+                why = f'exit {code}'
+            (run.directory / STOP_FILE).unlink(missing_ok=True)
+            ended.append((run, code, why))
+        return ended
+
+    def stop_all(self) -> None:
+        for run in self.flying.values():
+            (run.directory / STOP_FILE).touch()
 
     def close(self) -> None:
         self.ray.shutdown()

@@ -19,8 +19,8 @@ import numpy as np
 from quad_rl.config import ConfigError, from_mapping
 from quad_rl.evaluation import SERIES
 from quad_rl.experiments.figures import write_figures
-from quad_rl.experiments.jobs import (RUN_DOMAINS, as_mapping, start_job, take_run_domain,
-                                      write_job)
+from quad_rl.experiments.jobs import (RUN_DOMAINS, Pool, as_mapping, start_job,
+                                      take_run_domain, write_job)
 from quad_rl.experiments.plan import ExperimentConfig, Run, experiment_dir, plan
 from quad_rl.experiments.results import episode_logs, write_results
 from quad_rl.files import write_atomically
@@ -159,49 +159,46 @@ class StudyReport:
                        f'{run.directory / "job.log"}')
 
 
-class LocalPool:
+class LocalPool(Pool):
     """Runs on this host, ``jobs`` child processes at a time, each holding a domain lease."""
 
     def __init__(self, jobs: int):
         self.jobs = jobs
         self.running: list[tuple[subprocess.Popen, Run, object]] = []
+        self.waiting = False  # for a free domain: said once
 
     def describe(self) -> str:
         return f'{self.jobs} at a time'
 
-    def run(self, pending: list[Run], evaluations: dict, report: StudyReport,
-            stopping: list) -> list[Run]:
-        failed, queue, waiting, asked = [], list(pending), False, False
-        while queue or self.running:
-            if stopping and not asked:  # Ctrl-C / SIGTERM: each run stops at a checkpoint
-                asked = True
-                queue.clear()
-                for proc, _, _ in self.running:
-                    proc.send_signal(signal.SIGINT)
-            while queue and len(self.running) < self.jobs:
-                lease = take_run_domain()
-                if lease is None:
-                    if not waiting:  # for a free domain: said once
-                        report.write(f'  every ROS domain {RUN_DOMAINS.start}..'
-                                     f'{RUN_DOMAINS.stop - 1} is taken by a run on this '
-                                     'host: waiting for one')
-                    waiting = True
-                    break
-                waiting = False
-                run = queue.pop(0)
-                write_job(run, evaluations)
-                self.running.append((start_job(run.directory, lease.domain), run, lease))
-            time.sleep(0.2)
-            for entry in [e for e in self.running if e[0].poll() is not None]:
-                self.running.remove(entry)
-                proc, run, lease = entry
-                lease.release()
-                if proc.returncode == 0:
-                    report.finished(run)
-                elif not stopping:
-                    failed.append(run)
-                    report.failed(run, f'exit {proc.returncode}')
-        return failed
+    def in_flight(self) -> int:
+        return len(self.running)
+
+    def launch(self, run: Run, evaluations: dict, report: StudyReport) -> bool:
+        lease = take_run_domain()
+        if lease is None:
+            if not self.waiting:
+                report.write(f'  every ROS domain {RUN_DOMAINS.start}..{RUN_DOMAINS.stop - 1} '
+                             'is taken by a run on this host: waiting for one')
+            self.waiting = True
+            return False
+        self.waiting = False
+        write_job(run, evaluations)
+        self.running.append((start_job(run.directory, lease.domain), run, lease))
+        return True
+
+    def collect(self) -> list[tuple[Run, int | None, str]]:
+        time.sleep(0.2)
+        ended = []
+        for entry in [e for e in self.running if e[0].poll() is not None]:
+            self.running.remove(entry)
+            proc, run, lease = entry
+            lease.release()
+            ended.append((run, proc.returncode, f'exit {proc.returncode}'))
+        return ended
+
+    def stop_all(self) -> None:
+        for proc, _, _ in self.running:
+            proc.send_signal(signal.SIGINT)
 
     def close(self) -> None:
         for proc, _, lease in self.running:
