@@ -17,6 +17,10 @@ from quad_rl.stats import holm, mean_ci, wilson
 
 # The family-wise error rate of a study's contrasts.
 ALPHA = 0.05
+# A row's metric -> its key in a run's result.json condition summary (train_distance_m comes
+# from the episode log instead).
+RESULT_KEYS = {'distance_m': 'mean_distance_last_5s_m', 'crash_rate': 'crash_rate',
+               'rotor_rpm': 'mean_rotor_rpm'}
 
 
 def verdict(claim: str, mean_a: float, mean_b: float, p_adjusted: float) -> str:
@@ -54,8 +58,7 @@ def summarize(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarra
             per_seed = [r['conditions'][condition] for r in results]
             row = {axis: level.label for axis, level in zip(exp.axes, variant)}
             row.update(condition=condition, seeds=len(done), of=len(group))
-            for key, name in (('mean_distance_last_5s_m', 'distance_m'),
-                              ('crash_rate', 'crash_rate'), ('mean_rotor_rpm', 'rotor_rpm')):
+            for name, key in RESULT_KEYS.items():
                 row[name], row[f'{name}_ci95'], _ = mean_ci([s[key] for s in per_seed])
             row['crashes'] = sum(s['crashes'] for s in per_seed)
             row['episodes'] = sum(_episodes(run, condition) for run in done)
@@ -75,8 +78,7 @@ def _episodes(run: Run, condition: str) -> int:
 def per_seed(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray],
              chosen: dict, condition: str, metric: str) -> list[float]:
     """The metric of each finished seed of the variant with the levels ``chosen``."""
-    key = {'distance_m': 'mean_distance_last_5s_m', 'crash_rate': 'crash_rate',
-           'rotor_rpm': 'mean_rotor_rpm'}.get(metric)
+    key = RESULT_KEYS.get(metric)
     values = []
     for run in runs:
         if run.done() and all(level.name == chosen[axis]
