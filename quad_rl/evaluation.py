@@ -25,6 +25,15 @@ def in_process_env(cfg: TrainConfig) -> HoverEnv:
     return HoverEnv(task, sim, reward, disturbance=cfg.disturbance or None)
 
 
+def deterministic_act(model, vecnorm=None) -> Callable[[np.ndarray], np.ndarray]:
+    """``act(observation) -> action`` of an SB3 model, deterministic, the observation
+    normalized first by ``vecnorm`` (a VecNormalize) when there is one."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        o = vecnorm.normalize_obs(obs) if vecnorm is not None else obs
+        return model.predict(o, deterministic=True)[0]
+    return act
+
+
 def evaluate(policy_path: Path, cfg: TrainConfig, seeds,
              vecnorm_path: Path | None = None) -> dict[str, Any]:
     """Fly the saved policy deterministically from each seed's start; report the mean
@@ -37,13 +46,8 @@ def evaluate(policy_path: Path, cfg: TrainConfig, seeds,
     if vecnorm_path is not None and vecnorm_path.exists():
         norm = VecNormalize.load(str(vecnorm_path), DummyVecEnv([lambda: env]))
         norm.training, norm.norm_reward = False, False
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        o = norm.normalize_obs(obs) if norm is not None else obs
-        return model.predict(o, deterministic=True)[0]
-
     try:
-        return fly_and_score(env, act, seeds)
+        return fly_and_score(env, deterministic_act(model, norm), seeds)
     finally:
         env.close()
 

@@ -19,7 +19,8 @@ import numpy as np
 import yaml
 
 from quad_rl.config import ConfigError
-from quad_rl.evaluation import SERIES, evaluate, fly_and_score, in_process_env, plot_evaluation
+from quad_rl.evaluation import (SERIES, deterministic_act, evaluate, fly_and_score,
+                                in_process_env, plot_evaluation)
 from quad_rl.files import write_atomically
 from quad_rl.plots import plot_evaluations
 from quad_rl.processes import NodeLost
@@ -178,11 +179,7 @@ class PeriodicEvaluation:
 
     def run(self, model, vecnorm, timesteps: int, train_wall_s: float) -> dict:
         started = time.monotonic()
-
-        def act(obs):
-            o = vecnorm.normalize_obs(obs) if vecnorm is not None else obs
-            return model.predict(o, deterministic=True)[0]
-        result = fly_and_score(self.env, act, self.cfg.eval_seeds)
+        result = fly_and_score(self.env, deterministic_act(model, vecnorm), self.cfg.eval_seeds)
         with self.path.open('a') as f:
             f.write(f'{timesteps},{train_wall_s:.3f},{result["mean_distance_last_5s_m"]:.6g},'
                     f'{result["crashes"]},{result["mean_rotor_rpm"]:.6g}\n')
