@@ -306,7 +306,10 @@ def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path)
     assert all(e['outcome'] == 'ended'
                for e in [e for e in everything if e['namespace'] == '/quad_0'][:-1])
     cut = [e for e in episodes if e['outcome'] == 'cut short']
-    assert len(cut) == 1 and '/quad_1/simulator' in cut[0]['reason']
-    assert cut[0] is not episodes[-1]  # fresh episodes followed, on sim time that runs on
+    if cut:  # killed in an episode: that one ended cut short, and only that one
+        assert len(cut) == 1 and '/quad_1/simulator' in cut[0]['reason']
+        assert cut[0] is not episodes[-1]  # fresh episodes followed, on sim time that runs on
+    else:  # killed in a reset, before the new episode's first state: no episode to cut
+        assert 'the answers of the reset services' in quiet_lines(err)[0], err
     starts = [e['start_ns'] for e in episodes]
     assert starts == sorted(starts) and len({e['episode'] for e in episodes}) == len(episodes)
