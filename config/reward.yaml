@@ -36,6 +36,13 @@
     q_min: -10.0
     heads: 4
     embed_dim: 16
+    # What the attention's queries and keys see of each evaluator: q (its Q value alone, the
+    # paper's literal reading, which leaves the weights near uniform wherever the Q values are
+    # close) or pid_terms (its Q and its P, I and D terms). The values are its Q either way.
+    attention_tokens: q
+    # beta >= 0: start every head on the worst evaluators (logits -beta*Q_j; with q tokens
+    # exactly softmin at temperature 1/beta); 0 keeps the seeded queries.
+    attention_focus: 0.0
     seed: 0
     # Output projection solved so the reward is exactly sum_j w_j Q_j with w the attention
     # weights (a convex combination, bounded by the Q values); false: PyTorch init only.

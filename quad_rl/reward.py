@@ -18,6 +18,11 @@ NUM_EVALUATORS = 5
 Q_MAX = 2.0
 MODES = ('env', 'single_pid', 'mean_pid', 'frozen', 'learned', 'softmin')
 ATTENTION_MODES = ('frozen', 'learned')
+# What each evaluator's token carries into the attention's queries and keys (the values are
+# always its Q): q = Q_i alone (the paper's literal reading); pid_terms = Q_i and its P, I and
+# D terms Kp_i e_t, Ki_i clip(sum e_s dt), Kd_i ||P_t - P_{t-1}||, which differ between the
+# evaluators even where their Q values are close.
+ATTENTION_TOKENS = ('q', 'pid_terms')
 MAX_GAIN = 1e3
 # Large enough never to matter inside the flight envelope, small enough that gain * cap squared
 # stays finite in float64, so adversarial positions saturate at q_min instead of giving NaN.
@@ -53,6 +58,14 @@ class RewardConfig:
     heads: int = field(4, low=1, high=64,
                        doc='attention heads (frozen/learned modes)')
     embed_dim: int = field(16, 'token embedding size d, a multiple of heads')
+    attention_tokens: str = field('q', "what each evaluator's token carries into the "
+                                  "attention's queries and keys (frozen/learned modes): q "
+                                  '(its Q value, as the paper writes it) or pid_terms (its Q '
+                                  'and its P, I and D terms); the values are its Q either way')
+    attention_focus: float = field(0.0, 'beta >= 0: the seeded queries are replaced so every '
+                                   'head starts on the worst evaluators, logits -beta*Q_j (with '
+                                   'q tokens exactly softmin at temperature 1/beta); 0 keeps the '
+                                   'seeded init')
     seed: int = field(0, 'seed of the attention weights and of the learned-mode minibatches')
     consensus_init: bool = field(True, 'after seeded init, set the output projection in closed '
                                  'form so the reward is exactly the attention-weighted mean of '
@@ -90,6 +103,11 @@ class RewardConfig:
         require_int('embed_dim', self.embed_dim, 1, 1024)
         require(self.embed_dim % self.heads == 0, 'heads', self.heads,
                 f'a divisor of embed_dim={self.embed_dim}')
+        require(self.attention_tokens in ATTENTION_TOKENS, 'attention_tokens',
+                self.attention_tokens, f'one of {", ".join(ATTENTION_TOKENS)}')
+        require_finite('attention_focus', self.attention_focus)
+        require(0.0 <= self.attention_focus <= 1e3, 'attention_focus', self.attention_focus,
+                'a value in [0, 1000]')
         require_int('seed', self.seed, 0, 2**63 - 1)
         require(isinstance(self.consensus_init, bool), 'consensus_init', self.consensus_init,
                 'true or false')
@@ -129,6 +147,7 @@ class PidEvaluation:
     error_m: float        # e_t = ||P_t - P*||
     integral_m_s: float   # clipped sum of e_s * dt
     motion_m: float       # ||P_t - P_{t-1}||
+    terms: np.ndarray     # (evaluators, 3): Kp e_t, Ki integral, Kd motion of each evaluator
 
 
 class PidEvaluator:
@@ -190,7 +209,10 @@ class PidEvaluator:
         u = (self._kp * min(error_m, _ERROR_CAP_M) + self._ki * self._integral_m_s
              + self._kd * min(motion_m, _ERROR_CAP_M))
         q = np.clip(d - u * u, self._q_min, Q_MAX)
-        return PidEvaluation(q, d, error_m, self._integral_m_s, motion_m)
+        terms = np.stack([self._kp * min(error_m, _ERROR_CAP_M),
+                          self._ki * self._integral_m_s,
+                          self._kd * min(motion_m, _ERROR_CAP_M)], axis=1)
+        return PidEvaluation(q, d, error_m, self._integral_m_s, motion_m, terms)
 
 
 @dataclasses.dataclass
@@ -224,8 +246,10 @@ class MultiPidReward:
             # torch is imported here, not at the top: the modes without attention (and every
             # process that only needs the reward's schema or config) start without it.
             from quad_rl.attention import AttentionLearner, AttentionReward
-            self.attention = AttentionReward(NUM_EVALUATORS, c.embed_dim, c.heads, c.seed,
-                                             c.consensus_init)
+            self.attention = AttentionReward(
+                NUM_EVALUATORS, c.embed_dim, c.heads, c.seed, c.consensus_init,
+                extra_features=3 if c.attention_tokens == 'pid_terms' else 0,
+                focus=c.attention_focus)
             if c.mode == 'learned':
                 self.learner = AttentionLearner(self.attention, c)
             else:
@@ -270,9 +294,10 @@ class MultiPidReward:
             weights /= weights.sum()
             reward = float(weights @ q)
         else:
-            reward, weights, attention_weights = self.attention.combine(q)
+            extra = ev.terms if self.attention.extra_features else None
+            reward, weights, attention_weights = self.attention.combine(q, extra)
             if self.learner is not None:
-                self.learner.observe(q, ev.env_reward)
+                self.learner.observe(q, ev.env_reward, extra)
         reward = min(max(reward, self.cfg.q_min), Q_MAX)
         return RewardOutput(reward, ev.env_reward, q.copy(), weights, mode, attention_weights)
 
@@ -302,10 +327,13 @@ class MultiPidReward:
         return copy.deepcopy(state)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get('format') != 1 or state.get('mode') != self.cfg.mode:
+        tokens = state.get('parameters', {}).get('attention_tokens', 'q')
+        if (state.get('format') != 1 or state.get('mode') != self.cfg.mode
+                or tokens != self.cfg.attention_tokens):
             raise ConfigError(f'reward state mode={state.get("mode")!r} '
-                              f'format={state.get("format")!r} is invalid: expected '
-                              f'mode={self.cfg.mode!r} format=1')
+                              f'format={state.get("format")!r} attention_tokens={tokens!r} is '
+                              f'invalid: expected mode={self.cfg.mode!r} format=1 '
+                              f'attention_tokens={self.cfg.attention_tokens!r}')
         if self.attention is not None:
             self.attention.load_state_dict(state['attention'])
             self.attention.refresh()

@@ -320,6 +320,67 @@ def test_changing_one_q_changes_the_attention_of_every_token():
     assert np.abs(weights_changed - weights).max() > 1e-3
 
 
+# The attention that attends -----------------------------------------------------------------
+
+def recovering() -> list:
+    """Back to the target from 0.6 m off while bobbing: the evaluators' Q values disagree by
+    more than 0.1 at every step (their gains weigh error, integral and motion differently)."""
+    t = np.arange(240) / 30.0
+    return list(TARGET + np.stack([0.6 * np.exp(-t / 1.5), 0 * t, 0.2 * np.sin(t)], axis=1))
+
+
+def weights_on(r: MultiPidReward, positions) -> tuple[np.ndarray, np.ndarray]:
+    outputs = run(r, [positions])
+    return np.array([o.weights for o in outputs]), np.array([o.q_values for o in outputs])
+
+
+def test_recovering_trajectory_is_one_where_the_evaluators_disagree():
+    _, q = weights_on(reward('mean_pid'), recovering())
+    assert np.min(q.max(axis=1) - q.min(axis=1)) > 0.1
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_seeded_q_token_attention_stays_near_uniform_where_evaluators_disagree(seed):
+    """Why attention_tokens=q with the seeded init is nearly mean_pid: each token is one scalar
+    through Linear(1, d), the logits are affine in the Q values with small random slopes, and
+    the weights stay within 0.02 of 1/5 even where the Q values differ by more than 0.1."""
+    w, _ = weights_on(reward('frozen', seed=seed), recovering())
+    assert np.abs(w - 1 / NUM_EVALUATORS).max() < 0.02
+
+
+def test_focused_q_token_attention_is_exactly_softmin():
+    """attention_focus beta aims every head's query so its logits are -beta*Q_j: with Q-only
+    tokens each head, and so the reward, is softmin at temperature 1/beta."""
+    positions = recovering()
+    focused, _ = weights_on(reward('frozen', attention_focus=2.0, seed=4), positions)
+    softmin, _ = weights_on(reward('softmin', softmin_temperature=0.5), positions)
+    np.testing.assert_allclose(focused, softmin, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_focused_pid_term_attention_weighs_the_worst_evaluator_most(seed):
+    """The variant that attends: tokens with the P, I and D terms, queries aimed at the worst.
+    On the recovering trajectory its weights are at least 0.05 from uniform on average and the
+    worst evaluator gets at least 0.28 on average (0.2 would be the mean's), and the reward
+    stays the convex combination of the Q values."""
+    r = reward('frozen', attention_tokens='pid_terms', attention_focus=2.0, seed=seed)
+    w, q = weights_on(r, recovering())
+    assert np.mean(np.abs(w - 1 / NUM_EVALUATORS).max(axis=1)) > 0.05
+    assert np.mean(w[np.arange(len(w)), q.argmin(axis=1)]) > 0.28
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-12)
+    assert np.all(w >= 0)
+
+
+def test_pid_term_tokens_move_the_weights_where_the_q_values_do_not():
+    """The same Q values with other P, I, D terms: a q-token attention cannot tell them apart,
+    a pid_terms one can."""
+    q = np.array([1.2, 1.1, 0.9, 1.0, 1.3])
+    terms = np.random.default_rng(0).uniform(0, 1, (2, NUM_EVALUATORS, 3))
+    module = AttentionReward(NUM_EVALUATORS, 16, 4, seed=0, extra_features=3, focus=2.0)
+    (_, w_a, _), (_, w_b, _) = (module.combine(q, t) for t in terms)
+    assert np.abs(w_a - w_b).max() > 0.01
+
+
 def test_learned_objective_decreases_and_weights_change():
     cfg = dict(learning_rate=0.01, learned_update_every=4, learned_buffer_size=4096, seed=0)
     r = reward('learned', **cfg)
@@ -354,8 +415,10 @@ def test_learned_targets_are_discounted_returns_of_env_reward():
     np.testing.assert_allclose(target.numpy(), expected, rtol=1e-12)
 
 
-def test_learned_state_dict_round_trip():
-    cfg = dict(learned_update_every=8, learning_rate=0.01, seed=5)
+@pytest.mark.parametrize('tokens', ['q', 'pid_terms'])
+def test_learned_state_dict_round_trip(tokens):
+    cfg = dict(learned_update_every=8, learning_rate=0.01, seed=5, attention_tokens=tokens,
+               attention_focus=1.0 if tokens == 'pid_terms' else 0.0)
     a = reward('learned', **cfg)
     run(a, stream(4, 3, 50))
     b = reward('learned', **cfg)
@@ -365,6 +428,9 @@ def test_learned_state_dict_round_trip():
     assert [o.reward for o in run(a, more)] == [o.reward for o in run(b, more)]
     with pytest.raises(ConfigError, match='mode'):
         reward('frozen').load_state_dict(a.state_dict())
+    other = 'q' if tokens == 'pid_terms' else 'pid_terms'
+    with pytest.raises(ConfigError, match='attention_tokens'):
+        reward('learned', **dict(cfg, attention_tokens=other)).load_state_dict(a.state_dict())
 
 
 # Bounds and bad input ------------------------------------------------------------------------
@@ -385,7 +451,9 @@ def adversarial_positions(seed: int):
 @pytest.mark.parametrize('mode, extra', [(mode, {}) for mode in MODES] + [
     ('softmin', {'k_exponent': 4.0, 'q_min': -3.0}),
     ('frozen', {'consensus_init': False, 'seed': 2}),
-    ('learned', {'consensus_init': False, 'seed': 2})])
+    ('learned', {'consensus_init': False, 'seed': 2}),
+    ('frozen', {'attention_tokens': 'pid_terms', 'attention_focus': 2.0}),
+    ('learned', {'attention_tokens': 'pid_terms', 'attention_focus': 2.0})])
 def test_reward_stays_within_bounds(mode, extra):
     r = reward(mode, **extra)
     low, high = r.bounds
@@ -396,7 +464,7 @@ def test_reward_stays_within_bounds(mode, extra):
         for value in (out.reward, out.env_reward, *out.q_values):
             assert math.isfinite(value) and low <= value <= high
         assert np.all(np.isfinite(out.weights))
-        if r.attention is not None:
+        if extra.get('consensus_init') is False:
             unclipped.append(r.attention.combine(out.q_values)[0])
     if extra.get('consensus_init') is False:
         assert max(unclipped) > high + 0.05  # only the final clip keeps this reward in bounds
@@ -431,6 +499,7 @@ def test_non_finite_or_malformed_position_is_a_clear_error_and_changes_nothing(m
     ('learning_rate', 0.0), ('learned_discount', 1.0), ('learned_discount', -0.1),
     ('learned_horizon_steps', 0), ('learned_batch_size', 0), ('learned_buffer_size', 8),
     ('learned_update_every', 0), ('learned_grad_clip', 0.0), ('consensus_init', 1),
+    ('attention_tokens', 'pid'), ('attention_focus', -1.0), ('attention_focus', float('nan')),
 ])
 def test_bad_config_is_a_one_line_error_naming_the_field(name, value):
     with pytest.raises(ConfigError) as info:
