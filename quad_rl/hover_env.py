@@ -33,6 +33,9 @@ class HoverTaskConfig:
     bound_z_m: float = field(2.0, 'Episode terminates above this altitude, m.')
     min_z_m: float = field(0.02, 'Episode terminates below this altitude (ground hit), m.')
     max_tilt_rad: float = field(0.4, 'Episode terminates when roll or pitch exceeds this, rad.')
+    termination_penalty: float = field(0.0, 'Subtracted from the reward of the step that leaves '
+                                       'the flight envelope, the same for every reward mode '
+                                       '(so no reward makes ending an episode early pay).')
 
     def validate(self) -> None:
         require_vector('target_position_m', self.target_position_m, 3)
@@ -44,6 +47,9 @@ class HoverTaskConfig:
         for name in ('bound_xy_m', 'bound_z_m', 'max_tilt_rad'):
             require_positive(name, getattr(self, name))
         require_non_negative('min_z_m', self.min_z_m)
+        require_non_negative('termination_penalty', self.termination_penalty)
+        require(self.termination_penalty <= 1e6, 'termination_penalty',
+                self.termination_penalty, 'a value in [0, 1e6]')
 
 
 # The observation, in order: (name, size, meaning); the action history comes last.
@@ -102,6 +108,11 @@ class HoverTask:
         c = self.cfg
         return bool(abs(x) > c.bound_xy_m or abs(y) > c.bound_xy_m or z > c.bound_z_m
                     or z < c.min_z_m or max(abs(roll), abs(pitch)) > c.max_tilt_rad)
+
+    def reward(self, reward: float, terminated: bool) -> float:
+        """The training reward of a step: the reward node's, less the termination penalty
+        on the step that left the envelope."""
+        return float(reward) - self.cfg.termination_penalty if terminated else float(reward)
 
     def info(self, state: QuadState) -> dict:
         return {'distance_m': float(np.linalg.norm(state.position_m - self.target)),
@@ -211,8 +222,9 @@ class HoverEnv(ReplayableEpisodes, gym.Env):
         info = self.task.info(state)
         info['env_reward'] = out.env_reward
         if self.reward.mode in ATTENTION_MODES:
-            info['reward_weights'] = out.weights
-        return self.task.observe(state, action), float(out.reward), terminated, truncated, info
+            info['reward_weights'], info['reward_q'] = out.weights, out.q_values
+        return (self.task.observe(state, action), self.task.reward(out.reward, terminated),
+                terminated, truncated, info)
 
     def close(self):
         self.sim.close()

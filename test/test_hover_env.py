@@ -3,9 +3,11 @@
 import warnings
 
 import numpy as np
+import pytest
 from gymnasium.utils.env_checker import check_env
 
 from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.reward import RewardConfig
 
 
 def test_passes_the_gymnasium_env_checker_without_warnings():
@@ -43,3 +45,24 @@ def test_observation_carries_the_action_history():
     env.reset(seed=0)
     obs, *_ = env.step(np.array([0.5, -0.5, 0.25, 0.0]))
     assert np.allclose(obs[12:16], [0.5, -0.5, 0.25, 0.0]) and np.allclose(obs[16:], 0.0)
+
+
+@pytest.mark.parametrize('mode', ['env', 'mean_pid', 'frozen'])
+def test_termination_penalty_lands_on_the_step_that_leaves_the_envelope_only(mode):
+    """The same flight with and without the penalty: every reward is the same except the
+    terminating step's, which is lower by exactly the penalty, whatever the reward mode."""
+    def fly(penalty: float):
+        env = HoverEnv(HoverTaskConfig(termination_penalty=penalty),
+                       reward=RewardConfig(mode=mode))
+        env.reset(seed=3)
+        rewards, terminated = [], False
+        while not terminated:  # one rotor at full thrust: it flips within a second
+            _, reward, terminated, truncated, _ = env.step(np.array([1.0, -1.0, -1.0, -1.0]))
+            assert not truncated
+            rewards.append(reward)
+        return np.array(rewards)
+
+    plain, penalized = fly(0.0), fly(7.5)
+    assert len(plain) == len(penalized) > 1
+    assert np.array_equal(plain[:-1], penalized[:-1])
+    assert penalized[-1] == plain[-1] - 7.5

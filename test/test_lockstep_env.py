@@ -98,9 +98,10 @@ def test_two_namespaced_graphs_each_match_their_own_twin(ros_env, ros_namespace)
 @pytest.mark.parametrize('mode', ['composed', 'processes'])
 def test_the_vectorized_graph_env_matches_three_in_process_envs(ros_env, ros_namespace, mode,
                                                                 tmp_path):
-    # Short episodes and a disturbance: auto-resets, per-env seeds and both channels cross
-    # the wire while three graphs step at once.
-    task = HoverTaskConfig(episode_s=0.5)
+    # Short episodes the actions end by tilting too far, and a disturbance: auto-resets, the
+    # termination penalty, per-env seeds and both channels cross the wire while three graphs
+    # step at once.
+    task = HoverTaskConfig(episode_s=0.5, termination_penalty=3.0)
     disturbance = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.02] * 3}}
 
     # Parity, not fault detection: six node processes on a loaded 2-core machine may answer a
@@ -118,7 +119,7 @@ def test_the_vectorized_graph_env_matches_three_in_process_envs(ros_env, ros_nam
         twin.seed(7)
         obs, ref = vec.reset(), twin.reset()
         assert np.array_equal(obs, ref) and not np.array_equal(obs[0], obs[1])
-        ends = np.zeros(3, int)
+        ends, terminations = np.zeros(3, int), 0
         for k in range(60):
             actions = 0.3 * np.sin(0.2 * k + np.arange(12).reshape(3, 4))
             obs, rewards, dones, infos = vec.step(actions)
@@ -131,7 +132,8 @@ def test_the_vectorized_graph_env_matches_three_in_process_envs(ros_env, ros_nam
                     assert np.array_equal(info['terminal_observation'],
                                           ref_info['terminal_observation'])
             ends += dones
-        assert np.all(ends >= 3)
+            terminations += sum(d and not i['TimeLimit.truncated'] for d, i in zip(dones, infos))
+        assert np.all(ends >= 3) and terminations > 0
     finally:
         vec.close()
 

@@ -333,9 +333,10 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
         if self.reward_mode in ATTENTION_MODES:
             info['reward_weights'] = np.array([reward[f'weight_{i}']
                                                for i in range(NUM_EVALUATORS)])
+            info['reward_q'] = np.array([reward[f'q_{i}'] for i in range(NUM_EVALUATORS)])
         obs = self.task.observe(state, self._action)
         self._last_obs, self._last_info = obs, info
-        return obs, float(reward['reward']), terminated, truncated, info
+        return obs, self.task.reward(reward['reward'], terminated), terminated, truncated, info
 
     def _cut_short(self, exc: NodeLost):
         """A node went quiet mid-episode: mark the episode cut short, then stop (raise) or
