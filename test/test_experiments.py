@@ -26,9 +26,9 @@ CONFIGS = sorted(p.stem for p in (Path(__file__).parent.parent / 'config' / 'exp
                  .glob('*.yaml'))
 
 
-def test_the_shipped_studies_are_the_papers():
-    assert CONFIGS == ['fig13_wind', 'fig4_single_pid', 'fig5_6_learning_rates',
-                       'fig7_12_disturbances']
+def test_the_shipped_studies_are_the_papers_and_the_primary_contrasts():
+    assert CONFIGS == ['attention_primary', 'fig13_wind', 'fig4_single_pid',
+                       'fig5_6_learning_rates', 'fig7_12_disturbances']
 
 
 @pytest.mark.parametrize('name, runs, algos', [
@@ -36,15 +36,20 @@ def test_the_shipped_studies_are_the_papers():
     ('fig5_6_learning_rates', 2 * 3 * 5, {'ppo'}),
     ('fig7_12_disturbances', 3 * 4 * 5, {'a2c', 'sac', 'ppo'}),
     ('fig13_wind', 3 * 2 * 5, {'a2c', 'sac', 'ppo'}),
+    ('attention_primary', 5 * 2 * 10, {'ppo'}),
 ])
 def test_each_grid_is_variants_times_seeds_with_its_overrides(name, runs, algos, tmp_path):
     exp = load_experiment(name)
-    grid = plan(exp, 'reduced', tmp_path)
+    budget = 'reduced' if 'reduced' in exp.budgets else exp.default_budget
+    grid = plan(exp, budget, tmp_path)
     assert len(grid) == runs
     assert {run.cfg.algo for run in grid} == algos
     assert len({run.directory for run in grid}) == runs
-    assert {run.seed for run in grid} == set(range(5))
-    assert all(run.cfg.total_timesteps == exp.budgets['reduced'].steps for run in grid)
+    assert {run.seed for run in grid} == set(range(exp.budgets[budget].seeds))
+    assert all(run.cfg.total_timesteps == exp.budgets[budget].steps for run in grid)
+    # attention_seed: run gives each run the attention initialisation of its seed
+    assert all(run.cfg.reward.get('seed', 0) == (run.seed if exp.attention_seed == 'run' else 0)
+               for run in grid)
     for run in grid:  # each level's overrides reached the run's config
         for level in run.variant:
             for key, value in level.train.items():
@@ -140,6 +145,33 @@ def test_contrasts_are_welch_tests_over_the_finished_seeds(tmp_path):
     assert rows['rpm']['p'] > 0.05 and rows['rpm']['verdict'] == 'not shown'
 
 
+def test_training_metrics_separate_short_episodes_from_time_spent_far(tmp_path):
+    """Under a reward that pays for ending early, a run's episodes are short and near: the
+    per-episode mean distance rewards that, the time-weighted one and the length do not."""
+    from quad_rl.training import EPISODE_COLUMNS, read_episode_log
+    exp = load_experiment(_write(tmp_path, {
+        **GOOD, 'budgets': {'reduced': {'steps': 100, 'seeds': 2, 'eval_episodes': 1}},
+        'contrasts': [{'name': m, 'a': {'reward': 'env'}, 'b': {'reward': 'env'}, 'metric': m}
+                      for m in ('train_distance_m', 'train_distance_tw_m',
+                                'train_episode_steps')]}))
+    runs = plan(exp, 'reduced', tmp_path / 'out')
+    # (timesteps, length, mean distance): one episode before the last tenth, then in it a
+    # short near episode and a long far one.
+    episodes = [(100, 240, 0.9), (950, 10, 0.1), (1000, 230, 0.5)]
+    logs = {}
+    for run in runs:
+        run.directory.mkdir(parents=True)
+        (run.directory / 'result.json').write_text(json.dumps({'conditions': {}}))
+        path = run.directory / 'episodes.csv'
+        path.write_text(','.join(EPISODE_COLUMNS) + '\n' + ''.join(
+            f'{t},0,{n},0,0,{d},{d}\n' for t, n, d in episodes))
+        logs[run.directory] = read_episode_log(path)
+    rows = {r['contrast']: r for r in contrasts(exp, runs, logs)}
+    assert rows['train_distance_m']['mean_a'] == pytest.approx((0.1 + 0.5) / 2)
+    assert rows['train_distance_tw_m']['mean_a'] == pytest.approx((10 * 0.1 + 230 * 0.5) / 240)
+    assert rows['train_episode_steps']['mean_a'] == pytest.approx(120)
+
+
 def _write(tmp_path, data) -> Path:
     path = tmp_path / 'exp.yaml'
     path.write_text(yaml.safe_dump(data))
@@ -161,6 +193,7 @@ GOOD = {'name': 'probe', 'axes': {'reward': [{'name': 'env', 'train': {'reward':
     ({'axes': {'reward': [{'name': 'x', 'train': {'algoo': 'ppo'}}]}}, 'algoo is not'),
     ({'axes': {'reward': [{'name': 'a b'}]}}, "name='a b'"),
     ({'colour': 'red'}, 'colour is not a known parameter'),
+    ({'attention_seed': 'random'}, "attention_seed='random' is invalid: expected fixed or run"),
     ({'contrasts': [{'name': 'c', 'a': {'reward': 'env'}, 'b': {'reward': 'pid'}}]},
      "contrasts[0].b.reward='pid' is invalid: expected one of env"),
     ({'contrasts': [{'name': 'c', 'a': {}, 'b': {'reward': 'env'}}]},

@@ -47,8 +47,10 @@ class Level:
         self.label = self.label or self.name
 
 
-# The metrics a contrast can compare (per seed; lower is better for each).
-METRICS = ('distance_m', 'crash_rate', 'rotor_rpm', 'train_distance_m')
+# The metrics a contrast can compare, per seed (results.RESULT_KEYS and TRAINING_METRICS say
+# where each comes from); a contrast's claim says which way is better.
+METRICS = ('distance_m', 'uncrashed_distance_m', 'crash_rate', 'rotor_rpm', 'train_distance_m',
+           'train_distance_tw_m', 'train_episode_steps')
 
 
 @dataclasses.dataclass
@@ -87,6 +89,9 @@ class ExperimentConfig:
     figure_by: str = field('', 'An axis whose levels get their own row of panels.')
     contrasts: list = field([], 'The primary contrasts ({name, a, b, condition, metric, '
                             'claim}): Welch tests, Holm-corrected across them.')
+    attention_seed: str = field('fixed', "fixed: each run's reward.seed as its recipe says; "
+                                "run: reward.seed is the run's seed, so a variant's seeds "
+                                "sample the attention's initialisation too")
 
     def validate(self) -> None:
         require(bool(self.name) and self.name.replace('_', '').isalnum(), 'name', self.name,
@@ -103,6 +108,8 @@ class ExperimentConfig:
         for name in self.evaluations:
             require(name.replace('_', '').isalnum(), 'evaluations', name,
                     'condition names of letters, digits and _')
+        require(self.attention_seed in ('fixed', 'run'), 'attention_seed', self.attention_seed,
+                'fixed or run')
 
 
 @dataclasses.dataclass
@@ -190,6 +197,8 @@ def plan(exp: ExperimentConfig, budget_name: str, out: Path) -> list[Run]:
             # Every run trains exactly its budget: no stopping early once it hovers.
             data.update(seed=seed, total_timesteps=budget.steps, eval_seeds=eval_seeds,
                         eval_every_steps=0, stop_distance_m=0.0)
+            if exp.attention_seed == 'run':
+                data['reward'] = dict(data.get('reward') or {}, seed=seed)
             where = 'experiment run ' + ', '.join(
                 f'{axis}={level.name}' for axis, level in zip(exp.axes, variant))
             try:

@@ -17,10 +17,14 @@ from quad_rl.stats import holm, mean_ci, wilson
 
 # The family-wise error rate of a study's contrasts.
 ALPHA = 0.05
-# A row's metric -> its key in a run's result.json condition summary (train_distance_m comes
-# from the episode log instead).
+# A row's metric -> its key in a run's result.json condition summary.
 RESULT_KEYS = {'distance_m': 'mean_distance_last_5s_m', 'crash_rate': 'crash_rate',
-               'rotor_rpm': 'mean_rotor_rpm'}
+               'rotor_rpm': 'mean_rotor_rpm',
+               'uncrashed_distance_m': 'mean_distance_last_5s_m_uncrashed'}
+# The metrics of the training episode log's last tenth: the mean of the episodes' mean
+# distances (every episode alike, so short episodes count as much as long ones), the mean
+# distance over all steps (time-weighted), and the mean episode length (survival), steps.
+TRAINING_METRICS = ('train_distance_m', 'train_distance_tw_m', 'train_episode_steps')
 
 
 def verdict(claim: str, mean_a: float, mean_b: float, p_adjusted: float) -> str:
@@ -47,13 +51,15 @@ def variants(runs: list[Run]) -> dict[tuple, list[Run]]:
 
 def summarize(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray]) -> list[dict]:
     """One row per variant and condition: mean ± 95 % CI over the finished seeds of the
-    per-seed means (distance over the last 5 s, crash rate, rotor speed), plus the training
-    curve's last tenth (mean episode distance); ``logs``: each finished run's episode log."""
+    per-seed means (distance over the last 5 s, of every and of the uncrashed episodes, crash
+    rate, rotor speed), plus the training log's last tenth (TRAINING_METRICS); ``logs``: each
+    finished run's episode log."""
     rows = []
     for variant, group in variants(runs).items():
         done = [run for run in group if run.done()]
         results = [json.loads((run.directory / 'result.json').read_text()) for run in done]
-        tail = [_training_tail(logs[run.directory]) for run in done]
+        tails = {m: [_training_tail(logs[run.directory], m) for run in done]
+                 for m in TRAINING_METRICS}
         for condition in exp.evaluations:
             per_seed = [r['conditions'][condition] for r in results]
             row = {axis: level.label for axis, level in zip(exp.axes, variant)}
@@ -64,7 +70,8 @@ def summarize(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarra
             row['episodes'] = sum(_episodes(run, condition) for run in done)
             row['crash_rate_wilson_lo'], row['crash_rate_wilson_hi'] = wilson(
                 row['crashes'], row['episodes'])
-            row['train_distance_m'], row['train_distance_m_ci95'], _ = mean_ci(tail)
+            for metric, values in tails.items():
+                row[metric], row[f'{metric}_ci95'], _ = mean_ci(values)
             rows.append(row)
     return rows
 
@@ -83,8 +90,8 @@ def per_seed(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarray
     for run in runs:
         if run.done() and all(level.name == chosen[axis]
                               for axis, level in zip(exp.axes, run.variant)):
-            if key is None:  # train_distance_m
-                values.append(_training_tail(logs[run.directory]))
+            if key is None:
+                values.append(_training_tail(logs[run.directory], metric))
             else:
                 result = json.loads((run.directory / 'result.json').read_text())
                 values.append(result['conditions'][condition][key])
@@ -115,11 +122,17 @@ def contrasts(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarra
     return rows
 
 
-def _training_tail(log: np.ndarray) -> float:
+def _training_tail(log: np.ndarray, metric: str) -> float:
+    """One of TRAINING_METRICS over the episodes that ended in the last tenth of training."""
     if log.size == 0:
         return float('nan')
     last = log['timesteps'] >= 0.9 * log['timesteps'].max()
-    return float(np.mean(log['mean_distance_m'][last]))
+    lengths, distances = log['length'][last], log['mean_distance_m'][last]
+    if metric == 'train_distance_tw_m':
+        return float(np.sum(distances * lengths) / np.sum(lengths))
+    if metric == 'train_episode_steps':
+        return float(np.mean(lengths))
+    return float(np.mean(distances))
 
 
 def episode_logs(runs: list[Run]) -> dict[Path, np.ndarray]:
@@ -141,13 +154,17 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
         written.append(directory / 'contrasts.csv')
         _write_csv(written[-1], tested)
     budget = exp.budgets[budget_name]
-    header = list(exp.axes) + ['condition', 'seeds', 'distance [m]', 'crash rate',
-                               'rotor speed [rpm]', 'train distance [m]']
+    header = list(exp.axes) + ['condition', 'seeds', 'distance [m]', 'uncrashed [m]',
+                               'crash rate', 'rotor speed [rpm]', 'train distance [m]',
+                               'time-weighted [m]', 'episode [steps]']
     lines = [f'# {exp.title or exp.name} [{budget_name}]', '',
              f'{budget.steps} training steps per run, {budget.eval_episodes} evaluation '
              'episodes per run and condition; mean ± 95 % CI (Student t) over seeds. '
              'Distance: mean distance to target over the last 5 s of each evaluation '
-             'episode; train distance: mean episode distance over the last tenth of training; '
+             'episode (uncrashed: of the episodes that did not crash); train distance: the '
+             'mean of the episodes\' mean distances over the last tenth of training (every '
+             'episode alike, so short ones count as much as long ones), time-weighted: the '
+             'mean distance over all its steps, episode: the mean episode length; '
              'crash rate: crashed of all evaluation episodes of the finished seeds, with its '
              '95 % Wilson interval (episodes counted as independent).',
              '', '| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
@@ -156,10 +173,13 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
             [row[a] for a in exp.axes]
             + [row['condition'], f'{row["seeds"]}/{row["of"]}',
                _fmt(row['distance_m'], row['distance_m_ci95']),
+               _fmt(row['uncrashed_distance_m'], row['uncrashed_distance_m_ci95']),
                f'{row["crashes"]}/{row["episodes"]} [{row["crash_rate_wilson_lo"]:.2f}, '
                f'{row["crash_rate_wilson_hi"]:.2f}]',
                _fmt(row['rotor_rpm'], row['rotor_rpm_ci95'], 0),
-               _fmt(row['train_distance_m'], row['train_distance_m_ci95'])]) + ' |')
+               _fmt(row['train_distance_m'], row['train_distance_m_ci95']),
+               _fmt(row['train_distance_tw_m'], row['train_distance_tw_m_ci95']),
+               _fmt(row['train_episode_steps'], row['train_episode_steps_ci95'], 0)]) + ' |')
     if tested:
         lines += ['', '## Contrasts', '',
                   f'Welch t-test over seeds per contrast, p Holm-adjusted over the study\'s '
