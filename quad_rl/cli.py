@@ -371,6 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
                    '(see quad-rl experiment --help)')
     sub.add_parser('robustness', add_help=False, help='policies and the PID under a table of '
                    'disturbances (see quad-rl robustness --help)')
+    sub.add_parser('focus', add_help=False, help="where each weighing mode of the reward puts "
+                   'its weights on the shipped trajectories (see quad-rl focus --help)')
     sub.add_parser('replay', add_help=False, help='publish a bag back onto its topics '
                    '(see quad-rl replay --help)')
     # Listed here for --help; main() hands the words after it to quad_rl.disturbance_cli.
@@ -390,6 +392,9 @@ def main(argv=None) -> int:
     if argv[:1] == ['robustness']:
         from quad_rl.robustness import main as robustness_main
         return robustness_main(argv[1:])
+    if argv[:1] == ['focus']:
+        from quad_rl.focus import main as focus_main
+        return focus_main(argv[1:])
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:], prog='quad-rl replay')

@@ -204,12 +204,19 @@ class PeriodicEvaluation:
         self.env.close()
 
 
-def record_weights(logger, weights: np.ndarray) -> None:
+def record_weights(logger, weights: np.ndarray, q_values: np.ndarray) -> None:
     """An attention mode's weights of one step into the means TensorBoard gets: each
-    evaluator's weight w_j and the entropy of |w| / sum |w| (the weights are convex until the
-    learned mode moves them), nats: ln 5 = 1.61 when all are equal, 0 for one evaluator."""
+    evaluator's weight w_j, the weight on the one doing worst (lowest Q; 0.2 is the mean's),
+    also over the steps where the Q values span more than focus.DISAGREE_Q only, and the
+    entropy of |w| / sum |w| (the weights are convex until the learned mode moves them),
+    nats: ln 5 = 1.61 when all are equal, 0 for one evaluator."""
+    from quad_rl.focus import DISAGREE_Q
     for i, w in enumerate(weights):
         logger.record_mean(f'reward/weight_{i}', float(w))
+    worst = float(weights[int(np.argmin(q_values))])
+    logger.record_mean('reward/weight_on_worst', worst)
+    if np.ptp(q_values) > DISAGREE_Q:
+        logger.record_mean('reward/weight_on_worst_disagree', worst)
     p = np.abs(weights) / max(float(np.sum(np.abs(weights))), 1e-300)
     p = p[p > 0]
     logger.record_mean('reward/weight_entropy', float(-np.sum(p * np.log(p))))
@@ -337,7 +344,7 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
             self.bar.update(self.training_env.num_envs)
             for env, info in enumerate(self.locals.get('infos', [])):
                 if 'reward_weights' in info:
-                    record_weights(self.logger, info['reward_weights'])
+                    record_weights(self.logger, info['reward_weights'], info['reward_q'])
                 row = self.log.add(env, info, self.model.num_timesteps)
                 if row is not None:
                     for name in ('length', 'env_return', 'mean_distance_m', 'final_distance_m'):

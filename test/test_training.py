@@ -393,6 +393,9 @@ def test_evaluations_and_episodes_reach_tensorboard_and_the_best_policy_is_kept(
     assert np.allclose(weights.sum(axis=0), 1.0) and weights.std(axis=0).max() > 0.0
     entropy = np.array([v for _, v in scalars['reward/weight_entropy']])
     assert np.all((entropy > 0.0) & (entropy < np.log(5)))
+    # frozen with Q tokens: the worst evaluator gets about the mean's 1/5 (quad-rl focus)
+    worst = np.array([v for _, v in scalars['reward/weight_on_worst']])
+    assert len(worst) == weights.shape[1] and np.all(np.abs(worst - 0.2) < 0.02)
     # best.zip is the policy of the best evaluation (fewest crashes, then distance; here the
     # second of three, not the final policy): saved at its step, flown again it scores it.
     from stable_baselines3 import PPO
