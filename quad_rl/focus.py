@@ -6,6 +6,7 @@ trajectory, the correlation of the reward with mean_pid's. ``quad-rl focus``."""
 from __future__ import annotations
 
 import argparse
+import csv
 import sys
 from pathlib import Path
 
@@ -147,11 +148,14 @@ def measure(seeds, trajectories: dict[str, np.ndarray], variants=VARIANTS,
 def write(rows: list[dict], shown: dict, out: Path) -> list[Path]:
     """focus.csv, focus.md (per variant and trajectory, means over seeds) and focus.png."""
     out.mkdir(parents=True, exist_ok=True)
-    columns = list(rows[0])
     csv_path = out / 'focus.csv'
-    write_atomically(csv_path, lambda tmp: Path(tmp).write_text(
-        ','.join(columns) + '\n' + ''.join(','.join(str(r[c]) for c in columns) + '\n'
-                                           for r in rows)))
+
+    def write_csv(tmp):
+        with open(tmp, 'w', newline='') as f:  # csv quotes the labels' commas
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    write_atomically(csv_path, write_csv)
     trajectories = list(dict.fromkeys(r['trajectory'] for r in rows))
     lines = ['# Focus of the reward weights', '',
              f'Per variant and trajectory, the mean over attention seeds of: the mean weight '

@@ -65,3 +65,14 @@ def test_bad_seed_is_one_line_and_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err == ("quad-rl focus: error: seeds=-3 is invalid: expected integers >= 0")
     assert not (tmp_path / 'out').exists()
+
+
+def test_the_csv_reads_back_with_its_labels(tmp_path, trajectories):
+    import csv
+    from quad_rl.focus import write
+    chosen = [v for v in VARIANTS if v[0] == 'frozen_focused']
+    rows, shown = measure([0], {'drifting': trajectories['drifting']}, chosen, progress=False)
+    write(rows, shown, tmp_path)
+    back = list(csv.DictReader((tmp_path / 'focus.csv').open()))
+    assert [r['label'] for r in back] == ['frozen, pid_terms, focus 2']
+    assert float(back[0]['worst_weight_disagree']) == rows[0]['worst_weight_disagree']

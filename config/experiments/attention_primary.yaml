@@ -44,6 +44,9 @@ contrasts:
      b: {reward: mean, termination: printed}}
 budgets:
   tiny: {steps: 256, seeds: 2, eval_episodes: 1, train: {n_envs: 1}}
+  # A first look only: the recipe has not converged at 50 k steps, and 3 seeds a variant
+  # can show nothing but large effects.
+  pilot: {steps: 50000, seeds: 3, eval_episodes: 10, train: {graph: in-process}}
   paper: {steps: 100000, seeds: 10, eval_episodes: 20}
   converged: {steps: 250000, seeds: 10, eval_episodes: 20}
 default_budget: converged
