@@ -241,9 +241,10 @@ def _check_outputs(directory: Path, rows: int) -> None:
         assert (directory / figure).read_bytes()[:4] == b'\x89PNG'
 
 
+# fig7_12_disturbances runs what fig13_wind runs (the three algorithms, training noise, several
+# evaluation conditions) at four times the runs; its grid is checked above without training.
 @pytest.mark.slow
-@pytest.mark.parametrize('name, rows', [('fig4_single_pid', 6), ('fig7_12_disturbances', 48),
-                                        ('fig13_wind', 18)])
+@pytest.mark.parametrize('name, rows', [('fig4_single_pid', 6), ('fig13_wind', 18)])
 def test_each_study_runs_end_to_end_at_its_tiny_budget(ros_env, name, rows, tmp_path):
     proc = _experiment([name, '--budget', 'tiny', '--out', str(tmp_path)], env=ros_env)
     out, _ = proc.communicate(timeout=600)

@@ -169,9 +169,13 @@ def test_reward_executable_is_installed():
     assert path.parent.parts[-2:] == ('lib', 'quad_rl') and path.stat().st_mode & 0o111
 
 
-@pytest.mark.parametrize('mode', MODES)
-def test_each_mode_over_topics_equals_the_core_exactly(graph, mode):
-    params = {'mode': mode, **(LEARNED_FAST if mode == 'learned' else {})}
+# Every mode, and the attention that attends (its two parameters set over ROS parameters).
+FOCUSED = {'attention_tokens': 'pid_terms', 'attention_focus': 2.0}
+
+
+@pytest.mark.parametrize('mode, extra', [(mode, {}) for mode in MODES] + [('learned', FOCUSED)])
+def test_each_mode_over_topics_equals_the_core_exactly(graph, mode, extra):
+    params = {'mode': mode, **(LEARNED_FAST if mode == 'learned' else {}), **extra}
     g = graph(**params)
     reference = MultiPidReward(RewardConfig(**params))
     received, expected = [], []
