@@ -36,6 +36,7 @@ setup(
             'recorder = quad_rl.ros.nodes.recorder:main',
             'replay = quad_rl.ros.nodes.replay:main',
             'viewer = quad_rl.ros.nodes.viewer:main',
+            'markers = quad_rl.ros.nodes.markers:main',
             'learner = quad_rl.cli:learner_main',
             'quad-rl = quad_rl.cli:main',
         ],

@@ -20,8 +20,9 @@ from quad_rl.paths import share_dir
 from quad_rl.ros.cdr import decode_odometry
 from quad_rl.ros.graph import fly_over_topics, node_executable, params_args
 from quad_rl.ros.nodes.recorder import message_class
-from quad_rl.ros.nodes.viewer import FORWARDED, x_onto
+from quad_rl.ros.nodes.viewer import FORWARDED
 from quad_rl.ros.protocol import REWARD_NAMES
+from quad_rl.ros.scene import x_onto
 
 
 def free_port() -> int:
@@ -88,8 +89,8 @@ def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_nam
              if subs[sub].endswith('/odom')]
     # Sampled at 30 Hz of wall time: a few of the states, each exactly as published.
     assert 5 <= len(odoms) < len(traj) / 2, (len(odoms), len(traj), err[-2000:])
-    for log_time, (stamp, frame, _, pose, _) in odoms:
-        assert log_time == stamp and frame == 'world'
+    for log_time, (stamp, frame, child, pose, _) in odoms:
+        assert log_time == stamp and (frame, child) == ('world', f'{ros_namespace[1:]}/base_link')
         assert np.array_equal(pose[:3], by_stamp[stamp])
     assert any(subs[sub].endswith("/scene") for sub, _, _ in got), err[-3000:]
 

@@ -192,6 +192,7 @@ class OdometryEncoder:
     angular); the covariances are zero (unknown)."""
 
     def __init__(self, frame_id: str = 'world', child_frame_id: str = 'base_link'):
+        self.frames = (frame_id, child_frame_id)
         w = _Writer()
         self._stamp_at = _write_header(w, frame_id)
         w.string(child_frame_id)

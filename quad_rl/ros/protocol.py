@@ -94,18 +94,25 @@ def ticks_to_ns(tick: int, freq_hz: int) -> int:
 # (quad_rl.ros.cdr), published and taken raw; the layouts are the standard types'.
 
 def encode_state(encoder: cdr.OdometryEncoder, stamp_ns: int, state: QuadState) -> bytes:
-    """A QuadState as odom bytes: pose in ``world``, twist in ``base_link`` (REP-105)."""
+    """A QuadState as odom bytes: pose in the encoder's world frame, twist in its body frame
+    (REP-105)."""
     return encoder.encode(stamp_ns, state.position_m.tolist() + state.quaternion_xyzw.tolist(),
                           state.velocity_body_mps.tolist() + state.angular_velocity_rad_s.tolist())
 
 
 def decode_state(data) -> tuple[int, tuple, tuple]:
     """(stamp ns, pose (x, y, z, qx, qy, qz, qw), twist (vx, vy, vz, wx, wy, wz)) of odom
-    bytes; a one-line ValueError for a buffer that is not an Odometry."""
-    hit = _ODOM.match(data)
-    if hit is not None:
-        return hit
-    stamp, _, _, pose, twist = cdr.decode_odometry(data)
+    bytes; a one-line ValueError for a buffer that is not an Odometry. The frames are each
+    simulator's own (``<ns>/base_link``, its ``world_frame``): the layout of each pair seen is
+    kept for the fast path (a few per process: one per namespace it observes)."""
+    for layout in _ODOM_LAYOUTS:  # a list: another thread may append to it meanwhile
+        hit = layout.match(data)
+        if hit is not None:
+            return hit
+    stamp, frame, child, pose, twist = cdr.decode_odometry(data)
+    if (len(_ODOM_LAYOUTS) < _MAX_ODOM_LAYOUTS
+            and all(layout.frames != (frame, child) for layout in _ODOM_LAYOUTS)):
+        _ODOM_LAYOUTS.append(cdr.OdometryEncoder(frame, child))
     return stamp, pose, twist
 
 
@@ -188,8 +195,10 @@ def decode_reward(data) -> tuple[int, dict[str, float]]:
     return stamp, _reward_dict(names, position)
 
 
-# The layouts this project writes, for the decoders' fast path.
-_ODOM, _ROTORS, _REWARDS = cdr.OdometryEncoder(), rotor_encoder(), reward_encoder()
+# The layouts this project writes, for the decoders' fast path; odom's grow with the frames seen.
+_ROTORS, _REWARDS = rotor_encoder(), reward_encoder()
+_ODOM_LAYOUTS: list[cdr.OdometryEncoder] = []
+_MAX_ODOM_LAYOUTS = 64
 
 
 def _reward_dict(names, values) -> dict[str, float]:

@@ -40,10 +40,21 @@ class SimulatorNodeConfig:
                                       'observer whose discovery of us may finish first.')
     publish_clock: bool = field(True, 'Publish sim time on /clock. A graph has one clock: with '
                                 'several simulators (--n-envs), only /quad_0 publishes it.')
+    world_frame: str = field('world', "odom's header.frame_id: the fixed frame the pose is in "
+                             '(the body frame, child_frame_id, is <namespace>/base_link).')
 
     def validate(self) -> None:
         require(isinstance(self.odom_subscribers, int) and self.odom_subscribers >= 0,
                 'odom_subscribers', self.odom_subscribers, 'an integer >= 0')
+        require(isinstance(self.world_frame, str) and self.world_frame != ''
+                and not self.world_frame.startswith('/'), 'world_frame', self.world_frame,
+                'a frame id such as world or map (not empty, no leading /)')
+
+
+def body_frame(namespace: str) -> str:
+    """The vehicle's body frame in a namespace: ``quad_0/base_link`` under ``/quad_0``, plain
+    ``base_link`` at the root (tf2 frame ids have no leading slash)."""
+    return (namespace.strip('/') + '/base_link').lstrip('/')
 
 
 class SimulatorNode(Node):
@@ -91,14 +102,16 @@ class SimulatorNode(Node):
             self.create_subscription(Vector3Stamped, WIND,
                                      lambda m: self._on_disturbance(self._wind, m), LOOP_QOS)
         self.create_service(SetParameters, SIM_RESET, self._on_reset)
-        self._odom = cdr.OdometryEncoder()
+        self._odom = cdr.OdometryEncoder(self.node_cfg.world_frame,
+                                         body_frame(self.get_namespace()))
         self._rotor = rotor_encoder()
         self._clock_msg = Clock()
         self.get_logger().info(
             f'simulator ready: {self.cfg.pyb_freq_hz} Hz physics, {self.cfg.ctrl_freq_hz} Hz '
             f'control, drag={self.cfg.drag}, ground_effect={self.cfg.ground_effect}, '
             f'motor_time_constant_s={self.cfg.motor_time_constant_s}, '
-            f'wait_for_disturbance={self.node_cfg.wait_for_disturbance}')
+            f'wait_for_disturbance={self.node_cfg.wait_for_disturbance}, odom frames '
+            f'{self.node_cfg.world_frame} -> {body_frame(self.get_namespace())}')
 
     def _on_config_change(self, changed: dict) -> None:
         """Accepted changes of the physics rebuild the simulator at the next reset."""

@@ -1,0 +1,99 @@
+"""markers node (``ros2 run quad_rl markers``): the running graph for RViz or Foxglove as one
+``visualization_msgs/MarkerArray`` on ``markers``: per namespace (marker ``ns`` = the
+namespace without its slash) the vehicle (a box at the odom pose), the target (a sphere at
+``reward/description``'s target, once there is one) and the disturbance force (an arrow from
+the vehicle along the force, ``arrow_m_per_n`` long per newton; deleted while there is no
+force), each in the odom's frame (the simulator's ``world_frame``) and stamped with the odom's
+stamp. It samples like the Foxglove viewer (quad_rl.ros.scene): ``rate_hz`` times a second
+the newest message of each topic, one MarkerArray for every namespace with a new state, so
+the lockstep loop never waits for it and what it costs does not grow with the loop's rate."""
+
+from __future__ import annotations
+
+import sys
+
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from std_msgs.msg import String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.protocol import LATCHED_QOS, ODOM, REWARD_DESCRIPTION, WRENCH, ns_to_stamp
+from quad_rl.ros.runtime import run_node
+from quad_rl.ros.scene import OBSERVER_QOS, SceneConfig, Vehicle, serve_sampled
+
+MARKERS = 'markers'
+VEHICLE, TARGET, DISTURBANCE = 0, 1, 2  # marker ids within a namespace
+
+
+class MarkersNode(Node):
+    """Subscribes to each namespace's odom, wrench and reward description and publishes the
+    markers of the namespaces whose state is new after each sampling round."""
+
+    def __init__(self, **kwargs):
+        super().__init__('markers', **kwargs)
+        self.cfg = declare_config(self, SceneConfig, read_only=True)
+        reject_unknown_parameters(self)
+        self.subs = []
+        self._vehicles: dict[str, Vehicle] = {}
+        self._shown: dict[str, int] = {}  # stamp of the state last published, per namespace
+        for ns in self.cfg.namespaces:
+            ns = ns.rstrip('/')
+            vehicle = self._vehicles[ns] = Vehicle()
+            self._shown[ns] = -1
+            for rel, msg_type, take, qos in (
+                    (ODOM, Odometry, vehicle.take_odom, OBSERVER_QOS),
+                    (WRENCH, WrenchStamped, vehicle.take_wrench, OBSERVER_QOS),
+                    (REWARD_DESCRIPTION, String, vehicle.take_description, LATCHED_QOS)):
+                self.subs.append(self.create_subscription(msg_type, f'{ns}/{rel}', take, qos,
+                                                          raw=True))
+        self._pub = self.create_publisher(MarkerArray, MARKERS, 10)
+        self.get_logger().info(f'markers of {", ".join(self.cfg.namespaces)} on '
+                               f'{self._pub.topic_name} at {self.cfg.rate_hz:g} Hz')
+
+    def publish_new(self) -> None:
+        """One MarkerArray with the markers of every namespace that has a new state."""
+        markers = []
+        for ns, vehicle in self._vehicles.items():
+            if vehicle.stamp_ns != self._shown[ns]:
+                self._shown[ns] = vehicle.stamp_ns
+                markers += self.markers_of(ns, vehicle)
+        if markers:
+            self._pub.publish(MarkerArray(markers=markers))
+
+    def markers_of(self, ns: str, vehicle: Vehicle) -> list[Marker]:
+        def marker(kind: int, shape: int, rgba, position, orientation=(0.0, 0.0, 0.0, 1.0),
+                   scale=(0.0, 0.0, 0.0)) -> Marker:
+            m = Marker(ns=ns.lstrip('/'), id=kind, type=shape, action=Marker.ADD)
+            m.header.frame_id = vehicle.frame
+            m.header.stamp = ns_to_stamp(vehicle.stamp_ns)
+            p, q, s, c = m.pose.position, m.pose.orientation, m.scale, m.color
+            p.x, p.y, p.z = map(float, position)
+            q.x, q.y, q.z, q.w = orientation
+            s.x, s.y, s.z = scale
+            c.r, c.g, c.b, c.a = rgba
+            return m
+        out = [marker(VEHICLE, Marker.CUBE, (0.2, 0.5, 0.9, 1.0), vehicle.pose[:3],
+                      vehicle.pose[3:], (0.09, 0.09, 0.025))]
+        if vehicle.target is not None:
+            out.append(marker(TARGET, Marker.SPHERE, (0.1, 0.8, 0.2, 0.8), vehicle.target,
+                              scale=(0.05, 0.05, 0.05)))
+        arrow = vehicle.arrow(self.cfg.arrow_m_per_n)
+        if arrow is None:
+            gone = marker(DISTURBANCE, Marker.ARROW, (0.0, 0.0, 0.0, 0.0), vehicle.pose[:3])
+            gone.action = Marker.DELETE
+            out.append(gone)
+        else:  # an arrow's pose: its tail and +x along it; scale: length, shaft, head
+            length, orientation = arrow
+            out.append(marker(DISTURBANCE, Marker.ARROW, (0.9, 0.3, 0.1, 1.0),
+                              vehicle.pose[:3], orientation, (length, 0.01, 0.025)))
+        return out
+
+
+def serve(node: MarkersNode) -> None:
+    serve_sampled(node, after_round=node.publish_new)
+
+
+def main(args=None):
+    sys.exit(run_node(MarkersNode, args, serve=serve))
