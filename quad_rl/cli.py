@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.config import ConfigError, load_ros_yaml, require, split_params
+from quad_rl.config import ConfigError, load_ros_yaml, merge, require, split_params
 
 
 def make_vec_env(cfg, log_dir: Path):
@@ -90,8 +90,9 @@ def _fly(args) -> int:
 def train_config(args):
     """The checked TrainConfig of ``quad-rl train`` and the changes it makes to a resumed run:
     with --resume the run's own config.yaml (the options that may change applied, see
-    resume_config), else --config (default: the recipe of --algo) with the options over it
-    and no changes."""
+    resume_config), else --config (default: the recipe of --algo) with the learner's ROS
+    parameters (``args.ros_params``, see learner_main) and then the options over it, and no
+    changes."""
     from quad_rl.paths import config_dir
     from quad_rl.train_config import load_train_config, resume_config
     namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
@@ -102,9 +103,12 @@ def train_config(args):
         if args.config:
             raise ConfigError(f'--config {args.config} cannot be given with --resume: a '
                               "resumed run uses its own config.yaml")
+        if args.ros_params:
+            raise ConfigError(f'ROS parameters {", ".join(sorted(args.ros_params))} cannot be '
+                              'given with --resume: a resumed run uses its own config.yaml')
         return resume_config(args.resume, overrides)
     return load_train_config(args.config or config_dir() / RECIPES[args.algo or 'ppo'],
-                             overrides), {}
+                             overrides, args.ros_params), {}
 
 
 def _train(args) -> int:
@@ -308,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='the namespaces of the node sets, one env each (sets --n-envs; '
                     'default /quad_0 .. /quad_<n-envs - 1>)')
     tr.add_argument('--peers', nargs='+', metavar='ADDR', help=PEERS_HELP)
-    tr.set_defaults(func=_train)
+    tr.set_defaults(func=_train, ros_params={})
     srv = sub.add_parser('serve', help='start and supervise the node sets (simulator, '
                          'reward, disturbance) of this host for a learner running quad-rl '
                          'train --graph external, here or on another host')
@@ -393,24 +397,96 @@ def main(argv=None) -> int:
     if argv[:1] == ['replay']:
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv[1:], prog='quad-rl replay')
-    args = build_parser().parse_args(argv)
+    return run_command(build_parser().parse_args(argv))
+
+
+def run_command(args, prog: str | None = None) -> int:
     try:
         return args.func(args)
     except (ConfigError, FileNotFoundError, RuntimeError, TimeoutError) as exc:
         # BagError is a RuntimeError: a bad bag is one line too.
-        print(f'quad-rl {args.command}: error: {exc}', file=sys.stderr)
+        print(f'{prog or "quad-rl " + args.command}: error: {exc}', file=sys.stderr)
         return 2
 
 
+ROS_ARGS_HELP = 'expected -r __ns:=/NS, -p NAME:=VALUE or --params-file FILE'
+
+
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(the program's own arguments, the ROS ones): each ``--ros-args`` starts ROS arguments,
+    up to a ``--`` or the end, as rcl reads them."""
+    own, ros, in_ros = [], [], False
+    for arg in argv:
+        if arg == '--ros-args':
+            in_ros = True
+        elif in_ros and arg == '--':
+            in_ros = False
+        else:
+            (ros if in_ros else own).append(arg)
+    return own, ros
+
+
+def learner_ros_args(ros: list[str]) -> tuple[str | None, dict]:
+    """(namespace, training parameters) of the learner's ROS arguments: ``-r __ns:=/NS`` is
+    the namespace of the node set it drives (one env, as ``--namespaces /NS``), ``-p
+    NAME:=VALUE`` (the value read as YAML, as rcl reads it; ``task.action_scale`` names a key
+    of a section) and the ``ros__parameters`` that ``--params-file`` gives the node
+    ``learner`` are keys of the training config, over the recipe. Anything else (other
+    remappings, --log-level, ...) would be dropped, so it is a one-line ConfigError."""
+    import yaml
+    namespace, params, files = None, {}, []
+    pairs = iter(ros)
+    for flag in pairs:
+        value = next(pairs, None)
+        if flag not in ('-r', '--remap', '-p', '--param', '--params-file'):
+            raise ConfigError(f'ROS argument {flag!r} is not supported by the learner: '
+                              + ROS_ARGS_HELP)
+        if value is None:
+            raise ConfigError(f'ROS argument {flag!r} has no value: ' + ROS_ARGS_HELP)
+        if flag == '--params-file':
+            files.append(value)
+            continue
+        name, sep, text = value.partition(':=')
+        if not sep or not name or (flag in ('-r', '--remap') and name != '__ns'):
+            raise ConfigError(f'{flag} {value} is invalid for the learner: {ROS_ARGS_HELP} '
+                              '(its topics are the lockstep protocol\'s, in the namespace)')
+        if flag in ('-r', '--remap'):
+            namespace = text
+            continue
+        try:
+            parsed = yaml.safe_load(text)
+        except yaml.YAMLError:
+            parsed = text
+        section = params
+        *path, last = name.split('.')
+        for key in path:
+            section = section.setdefault(key, {})
+        section[last] = parsed
+    from_files: dict = {}  # -p over the files, as rcl applies them
+    for path in files:
+        from_files = merge(from_files, load_ros_yaml(path, f'{namespace or ""}/learner'))
+    return namespace, merge(from_files, params)
+
+
 def learner_main(argv=None) -> int:
-    """``ros2 run quad_rl learner [train options]``: the learner joining a graph that is
-    already running (launch/train.launch.py), i.e. ``quad-rl train --graph external``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if '--ros-args' in argv:  # ros2 run / launch may append ROS arguments: not ours
-        argv = argv[:argv.index('--ros-args')]
-    if '--graph' not in argv:
-        argv = ['--graph', 'external'] + argv
-    return main(['train'] + argv)
+    """``ros2 run quad_rl learner [train options] [--ros-args ...]``: the learner joining a
+    graph that is already running (launch/train.launch.py), i.e. ``quad-rl train --graph
+    external``; its ROS arguments as learner_ros_args reads them."""
+    own, ros = split_ros_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        namespace, params = learner_ros_args(ros)
+        if namespace is not None:
+            require('--namespaces' not in own, '-r __ns', namespace,
+                    'either it or --namespaces, not both')
+            own = ['--namespaces', namespace] + own
+    except ConfigError as exc:
+        print(f'learner: error: {exc}', file=sys.stderr)
+        return 2
+    if '--graph' not in own:
+        own = ['--graph', 'external'] + own
+    args = build_parser().parse_args(['train'] + own)
+    args.ros_params = params
+    return run_command(args, prog='learner')
 
 
 if __name__ == '__main__':

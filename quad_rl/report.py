@@ -174,6 +174,9 @@ def write_summary(rows: list[dict], out: Path, bag_path: Path,
              '| ' + ' | '.join(shown) + ' |', '|' + '---|' * len(shown)]
     for r in rows + [overall]:
         lines.append('| ' + ' | '.join(_fmt(r.get(k)) for k in shown) + ' |')
+    if rows and all(np.isnan(r['return']) for r in rows):
+        lines += ['', f'{NO_REWARD[0].upper()}{NO_REWARD[1:]} (a PID flight, or a graph '
+                  'without a reward node): the reward columns are n/a.']
     if warnings:
         lines += [''] + [f'**Not in the bag:** {w}' for w in warnings]
     write_atomically(out / 'summary.md', lambda tmp: Path(tmp).write_text(
@@ -185,7 +188,28 @@ def _label(w: dict) -> str:
     return f'{ns + " " if ns else ""}ep {w["episode"]}'
 
 
+NO_REWARD = 'no reward in this bag'
+
+
 def plot_overview(graphs, windows, path: Path, max_lines: int = 20) -> None:
+    fig = overview_figure(graphs, windows, max_lines)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100))
+    _close(fig)
+
+
+def _close(fig) -> None:
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def _no_reward(ax) -> None:
+    """A bag without a reward topic (a PID flight) gets no reward panel: the place says so."""
+    ax.set_axis_off()
+    ax.text(0.5, 0.5, NO_REWARD, ha='center', va='center', transform=ax.transAxes)
+
+
+def overview_figure(graphs, windows, max_lines: int = 20):
+    """The overview: distance, rotor speed, training reward and disturbance of each episode."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -211,23 +235,35 @@ def plot_overview(graphs, windows, path: Path, max_lines: int = 20) -> None:
             ax_f.plot(t, np.linalg.norm(wind, axis=1), '--', lw=1)
     ax_d.set(ylabel='distance to target [m]', title='distance to target')
     ax_r.set(ylabel='mean rotor speed [rad/s]', title='rotor speed')
-    ax_w.set(ylabel='reward', title='training reward', xlabel='time in episode [s]')
+    if any(g.reward.t for g in graphs.values()):
+        ax_w.set(ylabel='reward', title='training reward', xlabel='time in episode [s]')
+    else:
+        _no_reward(ax_w)
     ax_f.set(ylabel='|force| [N] (solid), |wind| [m/s] (dashed)', title='disturbance',
              xlabel='time in episode [s]')
     if len(windows) <= 10:
         ax_d.legend(fontsize=7)
     for ax in axes.flat:
         ax.grid(alpha=0.3)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100))
-    plt.close(fig)
+    return fig
 
 
 def plot_episode(g: GraphData, w: dict, path: Path) -> None:
+    fig = episode_figure(g, w)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100))
+    _close(fig)
+
+
+def episode_figure(g: GraphData, w: dict):
+    """One episode: distance and errors, rotor speed, and the disturbance; with a reward
+    topic also the reward, the PID evaluators and the attention weights."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 8), constrained_layout=True)
+    rewarded = bool(g.reward.t)
+    fig, axes = plt.subplots(3 if rewarded else 2, 2, sharex=True,
+                             figsize=(11, 8 if rewarded else 5.5), constrained_layout=True)
     start, stop = w['start_ns'], w['stop_ns']
     t, pos = g.position.arrays(start, stop)
     ax = axes[0, 0]
@@ -240,23 +276,11 @@ def plot_episode(g: GraphData, w: dict, path: Path) -> None:
     t, rotor = g.rotor.arrays(start, stop)
     axes[0, 1].plot(t, rotor)
     axes[0, 1].set(ylabel='[rad/s]', title='mean rotor speed')
-    t, rew = g.reward.arrays(start, stop)
-    for name, style in (('reward', '-'), ('env_reward', '--')):
-        values = _column(g, name, rew)
-        if len(values) > 1:
-            axes[1, 0].plot(t[1:], values[1:], style, label=name)
-    axes[1, 0].set(title=f'reward ({g.reward_mode or "?"} mode)')
-    axes[1, 0].legend(fontsize=7)
-    for prefix, ax, title in (('q_', axes[1, 1], 'PID evaluators Q_i'),
-                              ('weight_', axes[2, 0], 'attention weights')):
-        for name in [n for n in g.reward_names if n.startswith(prefix)]:
-            values = _column(g, name, rew)
-            if len(values) > 1:
-                ax.plot(t[1:], values[1:], lw=1, label=name)
-        ax.set(title=title)
-        if ax.lines:
-            ax.legend(fontsize=7, ncol=5)
-    ax = axes[2, 1]
+    if rewarded:
+        _reward_panels(g, start, stop, axes[1, 0], axes[1, 1], axes[2, 0])
+    else:
+        _no_reward(axes[1, 1])
+    ax = axes[2, 1] if rewarded else axes[1, 0]
     t, force = g.force.arrays(start, stop)
     if len(force):
         ax.plot(t, np.linalg.norm(force, axis=1), label='|force| [N]')
@@ -266,13 +290,32 @@ def plot_episode(g: GraphData, w: dict, path: Path) -> None:
     ax.set(title='disturbance')
     if ax.lines:
         ax.legend(fontsize=7)
-    for ax in axes[2]:
+    for ax in axes[-1]:
         ax.set_xlabel('time in episode [s]')
     for ax in axes.flat:
         ax.grid(alpha=0.3)
     fig.suptitle(f'{_label(w)} (seed {w.get("seed")}, {w.get("outcome") or "?"})')
-    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100))
-    plt.close(fig)
+    return fig
+
+
+def _reward_panels(g: GraphData, start: int, stop: int | None, ax_reward, ax_q,
+                   ax_weights) -> None:
+    t, rew = g.reward.arrays(start, stop)
+    for name, style in (('reward', '-'), ('env_reward', '--')):
+        values = _column(g, name, rew)
+        if len(values) > 1:
+            ax_reward.plot(t[1:], values[1:], style, label=name)
+    ax_reward.set(title=f'reward ({g.reward_mode or "?"} mode)')
+    ax_reward.legend(fontsize=7)
+    for prefix, ax, title in (('q_', ax_q, 'PID evaluators Q_i'),
+                              ('weight_', ax_weights, 'attention weights')):
+        for name in [n for n in g.reward_names if n.startswith(prefix)]:
+            values = _column(g, name, rew)
+            if len(values) > 1:
+                ax.plot(t[1:], values[1:], lw=1, label=name)
+        ax.set(title=title)
+        if ax.lines:
+            ax.legend(fontsize=7, ncol=5)
 
 
 def write_report(bag_path: Path | str, out: Path | str, episode_figures: int = 10) -> dict:

@@ -8,8 +8,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-from quad_rl.config import (ConfigError, field, from_mapping, read_yaml_mapping, require,
-                            require_int)
+from quad_rl.config import (ConfigError, field, from_mapping, merge, read_yaml_mapping,
+                            require, require_int)
 from quad_rl.hover_env import HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES
@@ -122,8 +122,11 @@ def require_namespaces(name: str, values: Any) -> None:
             name, values, 'distinct ROS namespaces such as /quad_0')
 
 
-def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
-    data = read_yaml_mapping(path, 'training config')
+def load_train_config(path: str | Path, overrides: dict[str, Any] | None = None,
+                      params: dict[str, Any] | None = None) -> TrainConfig:
+    """The config of a training YAML; ``params`` (nested, e.g. the learner's ROS parameters)
+    merged into it section by section, then the ``overrides`` that are not None over it."""
+    data = merge(read_yaml_mapping(path, 'training config'), params or {})
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return from_mapping(TrainConfig, data)
 

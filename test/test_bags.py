@@ -129,6 +129,73 @@ def test_a_bad_bag_is_a_one_line_error_with_status_2(tmp_path, ros_env, kind, co
     assert str(folder) in lines[0]
 
 
+def flight_bag(path: Path, with_reward: bool, states: int = 30) -> Path:
+    """A bag of /q's odom and rotor_speed (a PID flight) and, ``with_reward``, its reward."""
+    import numpy as np
+    from quad_rl.reward import NUM_EVALUATORS
+    store = typestore()
+    T = store.types
+    names = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]
+             + [f'weight_{i}' for i in range(NUM_EVALUATORS)])
+
+    def header(k):
+        ns = k * 10**9 // 30
+        return T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+            sec=ns // 10**9, nanosec=ns % 10**9), frame_id='world'), ns
+
+    def joints(k, labels, position, velocity):
+        return T['sensor_msgs/msg/JointState'](
+            header=header(k)[0], name=labels, position=np.array(position, float),
+            velocity=np.array(velocity, float), effort=np.zeros(0))
+    topics = {'/q/odom': 'nav_msgs/msg/Odometry', '/q/rotor_speed': 'sensor_msgs/msg/JointState'}
+    if with_reward:
+        topics['/q/reward'] = 'sensor_msgs/msg/JointState'
+    with BagWriter(path) as writer:
+        for topic, msgtype in topics.items():
+            writer.add_topic(topic, msgtype)
+        for k in range(states):
+            head, ns = header(k)
+            odom = T['nav_msgs/msg/Odometry'](
+                header=head, child_frame_id='q/base_link',
+                pose=T['geometry_msgs/msg/PoseWithCovariance'](
+                    pose=T['geometry_msgs/msg/Pose'](
+                        position=T['geometry_msgs/msg/Point'](x=0.0, y=0.0, z=k / states),
+                        orientation=T['geometry_msgs/msg/Quaternion'](x=0, y=0, z=0, w=1)),
+                    covariance=np.zeros(36)),
+                twist=T['geometry_msgs/msg/TwistWithCovariance'](
+                    twist=T['geometry_msgs/msg/Twist'](
+                        linear=T['geometry_msgs/msg/Vector3'](x=0, y=0, z=0),
+                        angular=T['geometry_msgs/msg/Vector3'](x=0, y=0, z=0)),
+                    covariance=np.zeros(36)))
+            messages = {'/q/odom': odom, '/q/rotor_speed': joints(
+                k, [f'rotor_{i}' for i in range(4)], [], [2000.0] * 4),
+                '/q/reward': joints(k, names, [1.0 - k / states] * len(names), [])}
+            for topic, msgtype in topics.items():
+                writer.write(topic, ns, bytes(store.serialize_cdr(messages[topic], msgtype)))
+    return path
+
+
+@pytest.mark.parametrize('with_reward', [False, True], ids=['pid', 'rewarded'])
+def test_a_bag_without_reward_gets_no_reward_panels(tmp_path, with_reward):
+    import matplotlib.pyplot as plt
+    from quad_rl.report import (NO_REWARD, episode_figure, load, overview_figure,
+                                write_report)
+    bag = flight_bag(tmp_path / 'bag', with_reward)
+    with Bag(bag) as b:
+        graphs = load(b)
+    window = {'namespace': '/q', 'episode': 'all', 'start_ns': 0, 'stop_ns': None}
+    for fig in (episode_figure(graphs['/q'], window), overview_figure(graphs, [window])):
+        titles = [ax.get_title() for ax in fig.axes if ax.axison]
+        notes = [t.get_text() for ax in fig.axes for t in ax.texts]
+        plt.close(fig)
+        assert any('distance' in t for t in titles) and any('rotor' in t for t in titles)
+        assert any('reward' in t for t in titles) == with_reward, titles
+        assert (notes == [NO_REWARD]) != with_reward, notes
+    write_report(bag, tmp_path / 'report')
+    assert ('No reward in this bag' in (tmp_path / 'report' / 'summary.md').read_text()
+            ) != with_reward
+
+
 # -- over the ROS graph -----------------------------------------------------------------
 
 def _graph_commands(ns: str, episodes: int, steps: int) -> tuple[list, list]:

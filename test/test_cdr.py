@@ -144,3 +144,13 @@ def test_the_fast_path_reads_only_its_own_layout_and_agrees_with_the_full_decode
     pose, twist = (1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0), (4.0, 5.0, 6.0, 7.0, 8.0, 9.0)
     assert odom.match(odom.encode(STAMP_NS, pose, twist)) == (STAMP_NS, pose, twist)
     assert cdr.OdometryEncoder('map').match(odom.encode(STAMP_NS, pose, twist)) is None
+
+
+def test_decode_state_keeps_a_fast_layout_for_each_pair_of_frames_it_sees():
+    from quad_rl.ros import protocol
+    pose, twist = (1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0), (4.0, 5.0, 6.0, 7.0, 8.0, 9.0)
+    for frames in [('map', 'quad_7/base_link'), ('world', 'quad_8/base_link')]:
+        data = cdr.OdometryEncoder(*frames).encode(STAMP_NS, pose, twist)
+        assert protocol.decode_state(data) == (STAMP_NS, pose, twist)  # the full decoder
+        layout = next(lay for lay in protocol._ODOM_LAYOUTS if lay.frames == frames)
+        assert layout.match(data) == protocol.decode_state(data)  # then the fast path

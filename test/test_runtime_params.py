@@ -32,7 +32,7 @@ from waits import recorded_counts, wait_for  # noqa: E402
 # Every node on sim time: their timers (waiting for peers, flushing the bag) are wall time
 # all the same, so the graph starts before /clock does.
 NODES = {name: dict(values, use_sim_time=True) for name, values in {
-    'simulator': {},
+    'simulator': {'world_frame': 'map'},
     'disturbance': {},
     'reward': {'mode': 'mean_pid'},
     'recorder': {},
@@ -133,6 +133,7 @@ REFUSED = [
     ('simulator', 'ctrl_freq_hz', 7, ['pyb_freq_hz', 'ctrl_freq_hz']),
     ('simulator', 'initial_position_m', 'high', ['initial_position_m', 'high']),
     ('simulator', 'wait_for_disturbance', True, ['read-only', 'wait_for_disturbance']),
+    ('simulator', 'world_frame', 'odom', ['read-only', 'world_frame']),
     ('simulator', 'kd_xy', -1.0, ['kd_xy', 'range']),  # by its descriptor's range
     ('simulator', 'mas_kg', 0.03, ['undeclared']),  # rclpy's reason, which omits the name
     ('controller', 'kp_force', [0.4, -1.0, 1.25], ['kp_force', '>= 0']),
@@ -204,6 +205,11 @@ def test_accepted_changes_apply_as_documented_and_no_node_dies(graph):
         assert proc.poll() is None, graph.log(f'{node}.log')
     flown = len(graph.odom)
     wait_for(lambda: len(graph.odom) > flown + 30, 10, 'the graph still flies')
+
+
+def test_odom_is_in_the_world_frame_given_and_the_namespace_s_body_frame(graph):
+    assert {(m.header.frame_id, m.child_frame_id) for m in list(graph.odom)} == {
+        ('map', f'{graph.ns[1:]}/base_link')}
 
 
 def test_a_recorder_that_joins_late_says_what_it_missed(graph, tmp_path, capsys):
