@@ -312,6 +312,36 @@ def test_graph_bag_decodes_everywhere_counts_match_and_replay_round_trips(
     assert (out / 'summary.md').read_text().count('| ') > 3
 
 
+def test_the_replay_answers_its_parameter_services_while_it_replays(
+        rclpy_context, ros_env, tmp_path):
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import parameter_value_to_python
+    bag = flight_bag(tmp_path / 'bag', with_reward=False, states=60)  # 2 s of bag time
+    proc = subprocess.Popen([str(node_executable('replay')), str(bag), '--wait-s', '0',
+                             '--ros-args', '-p', 'use_sim_time:=true'], env=ros_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    node = Node('asker', context=rclpy_context)
+    try:
+        client = node.create_client(GetParameters, '/replay/get_parameters')
+        wait_for(lambda: client.service_is_ready() or proc.poll() is not None, 20,
+                 'the replay offers its parameter services')
+        future = client.call_async(GetParameters.Request(names=['use_sim_time']))
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        executor.spin_until_future_complete(future, timeout_sec=5.0)
+        executor.shutdown()
+        assert proc.poll() is None, 'the replay ended before it was asked'
+        assert future.done(), 'no answer during the replay'
+        assert parameter_value_to_python(future.result().values[0]) is True
+    finally:
+        node.destroy_node()
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert 'replayed 120 messages' in err
+
+
 @pytest.mark.slow
 def test_kill_9_leaves_every_message_up_to_the_last_chunk(ros_env, ros_namespace, tmp_path):
     from mcap.exceptions import EndOfFile

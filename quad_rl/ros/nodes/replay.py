@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 import time
 
 from quad_rl.bags.index import select_episodes
@@ -130,10 +131,16 @@ def main(argv=None, prog: str = 'replay') -> int:
         ours = remove_ros_args(argv)
     args = build_parser(prog).parse_args(ours[1:])
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
     rclpy.init(args=argv)
     node = Node('replay')
+    # Spun beside the replay, so that its parameter services (ros2 param get /replay ...)
+    # answer while it publishes.
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     status = 0
     try:
         status = replay(args, node)
@@ -143,6 +150,8 @@ def main(argv=None, prog: str = 'replay') -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         status = 130
     finally:
+        executor.shutdown()
+        spinner.join(timeout=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return status
