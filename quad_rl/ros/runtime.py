@@ -64,23 +64,23 @@ def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
 
 def run_node(factory, args=None, serve=None) -> int:
     """Make the node and spin it (``serve(node)`` instead where given) until it is done or
-    interrupted; a bad parameter is one error line and status 2."""
+    interrupted; a bad parameter is one error line and status 2. An interrupt at any point,
+    even while the node is still being made (its ready line just written), ends it quietly."""
     rclpy.init(args=args)
+    node, status = None, 0
     try:
         node = factory()
-    except ConfigError as exc:
-        rclpy.logging.get_logger('quad_rl').error(str(exc))
-        rclpy.try_shutdown()
-        return 2
-    warn_unmatched_sections(node, list(sys.argv if args is None else args))
-    status = 0
-    try:
+        warn_unmatched_sections(node, list(sys.argv if args is None else args))
         (serve or (lambda n: spin([n])))(node)
         status = getattr(node, 'exit_status', 0)
+    except ConfigError as exc:
+        rclpy.logging.get_logger('quad_rl').error(str(exc))
+        status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return status
 
