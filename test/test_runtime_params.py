@@ -207,9 +207,10 @@ def test_accepted_changes_apply_as_documented_and_no_node_dies(graph):
     wait_for(lambda: len(graph.odom) > flown + 30, 10, 'the graph still flies')
 
 
-def test_odom_is_in_the_world_frame_given_and_the_namespace_s_body_frame(graph):
+def test_odom_and_wrench_are_in_the_world_frame_given_and_the_namespace_s_body_frame(graph):
     assert {(m.header.frame_id, m.child_frame_id) for m in list(graph.odom)} == {
         ('map', f'{graph.ns[1:]}/base_link')}
+    assert {m.header.frame_id for m in list(graph.wrench)} == {'map'}  # the disturbance's
 
 
 def test_a_recorder_that_joins_late_says_what_it_missed(graph, tmp_path, capsys):

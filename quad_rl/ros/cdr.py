@@ -236,6 +236,13 @@ def decode_odometry(data, what: str = 'odom'):
     return stamp, frame_id, child, pose, twist
 
 
+def header_frame_id(data, what: str = 'message') -> str:
+    """The header.frame_id of a stamped message's bytes (the Header comes first)."""
+    r = _Reader(data, what)
+    r.stamp_ns()
+    return r.string()
+
+
 def decode_wrench(data, what: str = 'wrench'):
     """(stamp ns, force (3), torque (3)) of WrenchStamped bytes."""
     r = _Reader(data, what)

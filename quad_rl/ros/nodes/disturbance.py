@@ -18,6 +18,7 @@ from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ro
                                         flatten_parameters, parse_ros_parameters)
 from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
 from quad_rl.physics import SimConfig
+from quad_rl.ros.cdr import header_frame_id
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, ODOM, WIND, WRENCH,
                                   answer_reset, ns_to_stamp, parameter_value, parse_reset,
                                   screen_state, state_of)
@@ -51,8 +52,9 @@ class DisturbanceNode(Node):
 
     * every ``odom`` newer than the last is answered with exactly one ``disturbance/wrench``
       (force N, torque N m, world frame) and one ``disturbance/wind`` (m/s, world frame), both
-      stamped with that odom's stamp; the models get the episode time (s since the episode's
-      first odom, on the control grid k dt) and the world-frame position and velocity.
+      stamped with that odom's stamp and in its frame (the simulator's ``world_frame``); the
+      models get the episode time (s since the episode's first odom, on the control grid
+      k dt) and the world-frame position and velocity.
     * ``disturbance/reset`` (rcl_interfaces/srv/SetParameters, optional ints ``seed``, default
       the ``seed`` parameter, and ``episode``, default 0) reseeds the models with
       ``episode_seed(seed, episode)`` and makes the next odom the episode start. Before the
@@ -81,9 +83,7 @@ class DisturbanceNode(Node):
         self._warned_dt = False
 
         self._wrench = WrenchStamped()
-        self._wrench.header.frame_id = 'world'
         self._wind = Vector3Stamped()
-        self._wind.header.frame_id = 'world'
         self._wrench_pub = self.create_publisher(WrenchStamped, WRENCH, LOOP_QOS)
         self._wind_pub = self.create_publisher(Vector3Stamped, WIND, LOOP_QOS)
         self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
@@ -158,6 +158,8 @@ class DisturbanceNode(Node):
         force_n, wind_mps = self.disturbance.step(
             step * self.dt_s, DisturbanceInput(state.position_m, state.velocity_mps))
         stamp = ns_to_stamp(t_ns)
+        # In the frame of the state they answer: the simulator's world_frame.
+        self._wrench.header.frame_id = self._wind.header.frame_id = header_frame_id(data)
         self._wrench.header.stamp = stamp
         f = self._wrench.wrench.force
         f.x, f.y, f.z = force_n.tolist()
