@@ -155,7 +155,9 @@ def write_summary(rows: list[dict], out: Path, bag_path: Path,
     overall.update(namespace='all', episode='overall', states=sum(r['states'] for r in rows))
     for k in numeric:
         if k != 'states':
-            overall[k] = float(np.nanmean([r[k] for r in rows])) if rows else np.nan
+            values = np.array([r[k] for r in rows], float)
+            # n/a where no episode has the value (a PID bag's reward), without a warning
+            overall[k] = float(np.nanmean(values)) if (~np.isnan(values)).any() else np.nan
 
     def write_csv(tmp):
         with open(tmp, 'w', newline='') as f:
