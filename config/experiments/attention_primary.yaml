@@ -24,9 +24,9 @@ axes:
     - {name: clipped, label: 'Q >= 0', train: {reward: {q_min: 0.0}}}
 evaluations:
   none: {}
-# The claims: the attention that attends trains a policy that hovers closer than the mean of
-# the evaluators and than the original reward, and the paper's attention is no different
-# from the mean (a claim of difference, tested both ways: holds only if it is closer).
+# The claims, each "a hovers closer than b": the attention that attends against the mean of
+# the evaluators and against the original reward; the learned variant and the paper's
+# attention against the mean; the mean against the original; the clip against no clip.
 contrasts:
   - {name: focused_vs_mean_printed, a: {reward: focused, termination: printed},
      b: {reward: mean, termination: printed}}
