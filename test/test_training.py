@@ -44,7 +44,8 @@ def config(**overrides) -> TrainConfig:
 ])
 def test_each_algorithm_trains_over_the_graph_checkpoints_and_resumes(
         ros_env, tmp_path, algo, hyper):
-    cfg = config(algo=algo, graph='composed', total_timesteps=2048 if algo != 'sac' else 1024,
+    # SAC updates at every step after learning_starts: 512 steps already run 300 of them.
+    cfg = config(algo=algo, graph='composed', total_timesteps=2048 if algo != 'sac' else 512,
                  hyperparameters=hyper)
     run = train(cfg, tmp_path, progress=False, vec_env_factory=graph_vec_env)
     assert (run / 'checkpoints' / 'latest.zip').exists() and (run / 'final.zip').exists()
