@@ -84,6 +84,14 @@ class SimConfig:
     initial_rpy_noise_rad: float = field(0.0, low=0.0,
                                          doc='Half-width of the uniform random initial roll, '
                                              'pitch and yaw, rad.')
+    mass_randomization: float = field(0.0, 'Domain randomization: each episode the mass is '
+                                      'mass_kg x U[1 - this, 1 + this], drawn from the reset '
+                                      'seed; 0 = always mass_kg.')
+    thrust_randomization: float = field(0.0, 'Each episode each rotor\'s kf and km are scaled '
+                                        'by its own U[1 - this, 1 + this] (unequal motors); '
+                                        '0 = none.')
+    drag_randomization: float = field(0.0, 'Each episode kd_xy and kd_z are scaled by one '
+                                      'U[1 - this, 1 + this]; 0 = none.')
 
     def validate(self) -> None:
         for name in ('mass_kg', 'arm_m', 'ixx_kg_m2', 'iyy_kg_m2', 'izz_kg_m2', 'kf', 'km',
@@ -93,6 +101,10 @@ class SimConfig:
         for name in ('kd_xy', 'kd_z', 'ground_effect_coeff', 'motor_time_constant_s',
                      'initial_position_noise_m', 'initial_rpy_noise_rad'):
             require_non_negative(name, getattr(self, name))
+        for name in RANDOMIZATIONS:
+            value = getattr(self, name)
+            require(isinstance(value, (int, float)) and 0 <= value < 1, name, value,
+                    'a fraction in [0, 1)')
         for name in ('pyb_freq_hz', 'ctrl_freq_hz'):
             value = getattr(self, name)
             require(isinstance(value, int) and value > 0, name, value, 'an integer > 0')
@@ -125,6 +137,10 @@ class SimConfig:
         1 back-right, 2 back-left, 3 front-left (gym-pybullet-drones' CF2X order)."""
         a = self.arm_m / math.sqrt(2.0)
         return np.array([[a, -a, 0.0], [-a, -a, 0.0], [-a, a, 0.0], [a, a, 0.0]])
+
+
+# The SimConfig fields that randomize the vehicle per episode (QuadrotorSim.reset).
+RANDOMIZATIONS = ('mass_randomization', 'thrust_randomization', 'drag_randomization')
 
 
 # Yaw torque sign of each rotor about body z: rotors 0 and 2 spin so as to push the body
@@ -209,6 +225,11 @@ class QuadrotorSim:
         self.wind_mps = np.zeros(3)
         self.rotor_rpm = np.zeros(4)
         self.step_count = 0
+        # This episode's mass and factors on each rotor's kf and km and on the drag (reset
+        # draws them).
+        self.mass_kg = self.cfg.mass_kg
+        self.rotor_scale = np.ones(4)
+        self.drag_scale = 1.0
         self.state = self.reset()
 
     def _build_world(self) -> int:
@@ -249,11 +270,13 @@ class QuadrotorSim:
               velocity_mps=None, angular_velocity_rad_s=None) -> QuadState:
         """Start an episode. Unset quantities come from the config: the initial position
         plus a seeded uniform offset, random attitude within the configured noise, at rest,
-        rotors at hover speed (no spin-up transient)."""
+        rotors at hover speed (no spin-up transient); the vehicle's mass, rotor constants and
+        drag randomized as configured, from the same seed."""
         c = self.cfg
         rng = np.random.default_rng(seed)
         noise_pos = rng.uniform(-1.0, 1.0, 3) * c.initial_position_noise_m
         noise_rpy = rng.uniform(-1.0, 1.0, 3) * c.initial_rpy_noise_rad
+        self._randomize(rng.uniform(-1.0, 1.0, 6))
         pos = np.asarray(c.initial_position_m if position_m is None else position_m, float)
         if position_m is None:
             pos = pos + noise_pos
@@ -281,6 +304,16 @@ class QuadrotorSim:
         self.step_count = 0
         self.state = self._read_state()
         return self.state
+
+    def _randomize(self, u: np.ndarray) -> None:
+        """This episode's vehicle from six U[-1, 1] draws: mass, the four rotors, drag (a
+        zero randomization gives a factor of exactly 1, so the vehicle is the nominal one)."""
+        c = self.cfg
+        self.mass_kg = c.mass_kg * (1.0 + c.mass_randomization * u[0])
+        if c.mass_randomization:
+            p.changeDynamics(self._body, -1, mass=self.mass_kg, physicsClientId=self._client)
+        self.rotor_scale = 1.0 + c.thrust_randomization * u[1:5]
+        self.drag_scale = 1.0 + c.drag_randomization * u[5]
 
     # -- stepping ------------------------------------------------------------------------
 
@@ -331,17 +364,17 @@ class QuadrotorSim:
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
         rot = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
         rotors_world = np.asarray(pos) + self._rotors_body @ rot.T
-        thrust = rotor_thrust_n(self.rotor_rpm, rotors_world[:, 2], quat, c)
+        thrust = rotor_thrust_n(self.rotor_rpm, rotors_world[:, 2], quat, c) * self.rotor_scale
         body_z = rot[:, 2]
         for i in range(4):
             p.applyExternalForce(body, -1, (thrust[i] * body_z).tolist(),
                                  rotors_world[i].tolist(), p.WORLD_FRAME, physicsClientId=cid)
-        yaw_torque = float(np.dot(YAW_SIGNS, c.km * self.rotor_rpm ** 2))
+        yaw_torque = float(np.dot(YAW_SIGNS, c.km * self.rotor_scale * self.rotor_rpm ** 2))
         force = self.force_n.copy()
         if c.drag:
             vel, _ = p.getBaseVelocity(body, physicsClientId=cid)
             force += drag_force_n(rot, self.rotor_rpm, np.asarray(vel) - self.wind_mps,
-                                  c.kd_xy, c.kd_z)
+                                  c.kd_xy * self.drag_scale, c.kd_z * self.drag_scale)
         torque = yaw_torque * body_z + self.torque_nm
         p.applyExternalTorque(body, -1, torque.tolist(), p.WORLD_FRAME, physicsClientId=cid)
         if np.any(force):

@@ -85,6 +85,14 @@ class Flyer:
     on_reset: Callable[[], None] | None = None
 
 
+def flown_config(cfg: TrainConfig, disturbance: dict) -> TrainConfig:
+    """``cfg`` as the table flies it: under ``disturbance``, on the nominal vehicle (a
+    recipe's domain randomization is part of its training, not of the test)."""
+    from quad_rl.physics import RANDOMIZATIONS
+    return dataclasses.replace(cfg, disturbance=disturbance, sim={
+        k: v for k, v in cfg.sim.items() if k not in RANDOMIZATIONS})
+
+
 def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
     """The run's final policy in its own env (PolicyPilot: deterministic, its VecNormalize
     statistics applied); named ``label`` (default: the run folder's name)."""
@@ -94,7 +102,7 @@ def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
             'a training run folder with final.zip')
     pilot = PolicyPilot(run_dir)
     return Flyer(label or run_dir.name,
-                 lambda d: in_process_env(dataclasses.replace(pilot.cfg, disturbance=d)),
+                 lambda d: in_process_env(flown_config(pilot.cfg, d)),
                  lambda env, obs: pilot.act(obs))
 
 
@@ -108,7 +116,7 @@ def pid_flyer(cfg: TrainConfig) -> Flyer:
     pid = CascadedPid(PidConfig(target_position_m=list(task.target_position_m)), sim)
 
     def make_env(disturbance: dict) -> HoverEnv:
-        env = in_process_env(dataclasses.replace(cfg, disturbance=disturbance))
+        env = in_process_env(flown_config(cfg, disturbance))
         env.task = rotor_speed_task(env.task)
         return env
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from quad_rl.config import ConfigError
-from quad_rl.physics import (RPM_TO_RAD_S, QuadrotorSim, SimConfig, drag_force_n,
+from quad_rl.physics import (RPM_TO_RAD_S, YAW_SIGNS, QuadrotorSim, SimConfig, drag_force_n,
                              ground_effect_gain, hover_rpm_at, p, rotor_thrust_n)
 
 
@@ -227,8 +227,63 @@ def test_reset_with_a_seed_is_reproducible_and_random_across_seeds():
     assert np.all(np.abs(a - [0.0, 0.0, 1.0]) <= 0.3)
 
 
+def test_a_randomized_mass_falls_or_climbs_at_hover_rpm_as_its_weight_says():
+    # Thrust at the nominal hover rpm is the nominal weight m0 g, so a vehicle of mass m
+    # accelerates at g (m0 / m - 1); each seed gives its own mass within +-20 %, the same again.
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 5.0], ground_effect=False, drag=False,
+                    mass_randomization=0.2)
+    sim = QuadrotorSim(cfg)
+    masses = []
+    for seed in (1, 2, 3, 1):
+        sim.reset(seed=seed)
+        masses.append(sim.mass_kg)
+        for _ in range(cfg.ctrl_freq_hz):
+            state = step_rpm(sim, [cfg.hover_rpm] * 4)
+        assert state.velocity_mps[2] == pytest.approx(
+            cfg.gravity_mps2 * (cfg.mass_kg / sim.mass_kg - 1.0) * 1.0, rel=1e-6, abs=1e-12)
+    assert masses[0] == masses[3] and len(set(masses)) == 3
+    assert all(abs(m / cfg.mass_kg - 1.0) <= 0.2 for m in masses)
+
+
+def test_unequal_rotors_lift_and_yaw_as_their_own_constants_say():
+    # Over one substep from rest the vertical and yaw accelerations are those of each rotor's
+    # own kf and km: g (mean factor - 1) and sum(sign_i km f_i rpm^2) / Izz.
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 5.0], ground_effect=False, drag=False,
+                    pyb_freq_hz=30, thrust_randomization=0.1)
+    sim = QuadrotorSim(cfg)
+    sim.reset(seed=4)
+    f = sim.rotor_scale
+    assert not np.allclose(f, 1.0) and np.all(np.abs(f - 1.0) <= 0.1)
+    state = step_rpm(sim, [cfg.hover_rpm] * 4)
+    dt = cfg.ctrl_dt_s
+    assert state.velocity_mps[2] == pytest.approx(
+        cfg.gravity_mps2 * (np.mean(f) - 1.0) * dt, rel=1e-9)
+    yaw_torque = np.dot(YAW_SIGNS, cfg.km * f * cfg.hover_rpm ** 2)
+    assert state.angular_velocity_rad_s[2] == pytest.approx(yaw_torque / cfg.izz_kg_m2 * dt,
+                                                            rel=1e-9)
+
+
+def test_randomized_drag_scales_the_wind_acceleration_by_the_episode_factor():
+    cfg = SimConfig(initial_position_m=[0.0, 0.0, 1.0], ground_effect=False,
+                    drag_randomization=0.5)
+    sim = QuadrotorSim(cfg)
+    sim.reset(seed=5)
+    assert sim.drag_scale != 1.0 and abs(sim.drag_scale - 1.0) <= 0.5
+    sim.set_disturbance(wind_mps=[1.0, 0.0, 0.0])
+    state = step_rpm(sim, [cfg.hover_rpm] * 4)
+    rate = (cfg.kd_xy * sim.drag_scale * 4 * cfg.hover_rpm * RPM_TO_RAD_S / cfg.mass_kg
+            / cfg.pyb_freq_hz)
+    v = 0.0
+    for _ in range(cfg.substeps):
+        v = v + rate * (1.0 - v)
+    assert state.velocity_mps[0] == pytest.approx(v, rel=1e-9)
+
+
 @pytest.mark.parametrize('overrides, name', [
     ({'mass_kg': -0.027}, 'mass_kg'),
+    ({'mass_randomization': 1.0}, 'mass_randomization'),
+    ({'thrust_randomization': -0.1}, 'thrust_randomization'),
+    ({'drag_randomization': 'lots'}, 'drag_randomization'),
     ({'pyb_freq_hz': 240, 'ctrl_freq_hz': 7}, 'pyb_freq_hz'),
     ({'kf': float('nan')}, 'kf'),
     ({'initial_position_m': [0.0, 0.0]}, 'initial_position_m'),

@@ -12,9 +12,9 @@ import pytest
 
 from quad_rl.disturbances import build_disturbance
 from quad_rl.disturbance_params import parse_ros_parameters
-from quad_rl.evaluation import evaluate
+from quad_rl.evaluation import evaluate, in_process_env
 from quad_rl.flight import fly
-from quad_rl.physics import QuadrotorSim
+from quad_rl.physics import QuadrotorSim, SimConfig
 from quad_rl.pid_control import CascadedPid
 from quad_rl.robustness import CONDITIONS, FIRST_SEED, pid_flyer
 from quad_rl.train_config import TrainConfig, load_train_config
@@ -69,6 +69,21 @@ def test_the_pid_flown_through_the_hover_env_is_the_pid():
     assert pid.name == 'pid' and len(positions) == env.task.max_steps  # it hovers, no crash
     assert np.array_equal(np.array(positions), direct[1:])
     assert np.linalg.norm(positions[-1] - np.asarray(task.target_position_m)) < 0.05
+
+
+def test_a_recipe_s_domain_randomization_trains_but_is_not_flown_by_the_table():
+    cfg = TrainConfig(sim={'mass_randomization': 0.2, 'thrust_randomization': 0.1})
+    trained, flown = in_process_env(cfg), pid_flyer(cfg).make_env({})
+    try:
+        for env in (trained, flown):
+            env.reset(seed=FIRST_SEED)
+        assert trained.sim.mass_kg != SimConfig().mass_kg
+        assert not np.array_equal(trained.sim.rotor_scale, np.ones(4))
+        assert flown.sim.mass_kg == SimConfig().mass_kg
+        assert np.array_equal(flown.sim.rotor_scale, np.ones(4))
+    finally:
+        trained.close()
+        flown.close()
 
 
 @pytest.mark.slow
