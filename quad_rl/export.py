@@ -16,7 +16,7 @@ import numpy as np
 
 from quad_rl.config import ConfigError
 from quad_rl.files import write_atomically
-from quad_rl.hover_env import OBSERVATION_LAYOUT, HoverTask
+from quad_rl.hover_env import HoverTask
 from quad_rl.physics import RPM_TO_RAD_S
 from quad_rl.train_config import algorithm_class, load_train_config
 
@@ -64,8 +64,7 @@ def sidecar(cfg, run_dir: Path, timesteps: int, norm, onnx_name: str) -> dict:
     task_cfg, sim_cfg, _ = cfg.configs()
     task = HoverTask(task_cfg, sim_cfg)
     layout, start = [], 0
-    for name, size, meaning in OBSERVATION_LAYOUT:
-        size = 4 * task_cfg.action_history_steps if size is None else size
+    for name, size, meaning in task.observation_layout():
         layout.append({'name': name, 'slice': [start, start + size], 'meaning': meaning})
         start += size
     return {

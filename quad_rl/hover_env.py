@@ -29,6 +29,10 @@ class HoverTaskConfig:
     action_scale: float = field(0.05, 'Normalized action a in [-1, 1] commands '
                                 'hover_rpm * (1 + action_scale * a).')
     action_history_steps: int = field(15, 'Past actions in the observation (ctrl_freq / 2).')
+    error_integral_clip_m_s: float = field(0.0, 'With > 0, the observation ends with the '
+                                           'integral over the episode of the position error '
+                                           '(m s, each axis held within +-this: anti-windup), '
+                                           'what a PID integrates; 0 = not observed.')
     bound_xy_m: float = field(1.5, 'Episode terminates when |x| or |y| exceeds this, m.')
     bound_z_m: float = field(2.0, 'Episode terminates above this altitude, m.')
     min_z_m: float = field(0.02, 'Episode terminates below this altitude (ground hit), m.')
@@ -39,6 +43,7 @@ class HoverTaskConfig:
         require_positive('episode_s', self.episode_s)
         require_non_negative('start_radius_m', self.start_radius_m)
         require_positive('action_scale', self.action_scale)
+        require_non_negative('error_integral_clip_m_s', self.error_integral_clip_m_s)
         require(isinstance(self.action_history_steps, int) and self.action_history_steps >= 0,
                 'action_history_steps', self.action_history_steps, 'an integer >= 0')
         for name in ('bound_xy_m', 'bound_z_m', 'max_tilt_rad'):
@@ -46,13 +51,16 @@ class HoverTaskConfig:
         require_non_negative('min_z_m', self.min_z_m)
 
 
-# The observation, in order: (name, size, meaning); the action history comes last.
+# The observation, in order: (name, size, meaning); the sizes of the last two depend on the
+# task (HoverTask.observation_layout).
 OBSERVATION_LAYOUT = (
     ('position_error_m', 3, 'position minus target, world frame (ENU)'),
     ('rpy_rad', 3, 'roll, pitch, yaw'),
     ('velocity_mps', 3, 'linear velocity, world frame'),
     ('angular_velocity_rad_s', 3, 'body rates, body frame (FLU)'),
     ('action_history', None, 'the last action_history_steps actions, newest first, 4 each'),
+    ('position_error_integral_m_s', None, 'the integral of position_error_m since the start, '
+     'each axis clipped to +-error_integral_clip_m_s (absent when that is 0)'),
 )
 
 
@@ -66,10 +74,13 @@ class HoverTask:
         self.target = np.asarray(task.target_position_m, float)
         self.max_steps = int(round(task.episode_s * sim.ctrl_freq_hz))
         self.history = np.zeros((task.action_history_steps, 4))
-        # Position error, roll/pitch/yaw, velocity, body rates, then the action history; the
-        # observation is clipped to these limits, which the flight envelope stays well inside.
+        self.integral = np.zeros(3 if task.error_integral_clip_m_s else 0)
+        # Position error, roll/pitch/yaw, velocity, body rates, then the action history and the
+        # error integral; the observation is clipped to these limits, which the flight envelope
+        # stays well inside.
         high = np.concatenate([np.full(3, 4.0), np.full(3, math.pi), np.full(3, 10.0),
-                               np.full(3, 50.0), np.ones(4 * task.action_history_steps)])
+                               np.full(3, 50.0), np.ones(4 * task.action_history_steps),
+                               np.full(len(self.integral), task.error_integral_clip_m_s)])
         self.observation_space = gym.spaces.Box(-high.astype(np.float32),
                                                 high.astype(np.float32), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
@@ -84,16 +95,30 @@ class HoverTask:
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
         return self.sim_cfg.hover_rpm * RPM_TO_RAD_S * (1.0 + self.cfg.action_scale * a)
 
+    def observation_layout(self) -> list[tuple[str, int, str]]:
+        """OBSERVATION_LAYOUT with this task's sizes."""
+        sizes = {'action_history': self.history.size,
+                 'position_error_integral_m_s': len(self.integral)}
+        return [(name, sizes.get(name, size), meaning)
+                for name, size, meaning in OBSERVATION_LAYOUT]
+
     def reset(self) -> None:
         self.history[:] = 0.0
+        self.integral[:] = 0.0
 
     def observe(self, state: QuadState, action=None) -> np.ndarray:
+        """The observation of ``state``; ``action`` (None at the episode's start) is the one
+        that led to it: it enters the history, and the error integral advances one period."""
+        error = state.position_m - self.target
         if action is not None and len(self.history):
             self.history = np.roll(self.history, 1, axis=0)
             self.history[0] = np.clip(action, -1.0, 1.0)
-        obs = np.concatenate([state.position_m - self.target, state.rpy_rad(),
-                              state.velocity_mps, state.angular_velocity_rad_s,
-                              self.history.ravel()]).astype(np.float32)
+        if action is not None and len(self.integral):
+            clip = self.cfg.error_integral_clip_m_s
+            self.integral = np.clip(self.integral + error * self.sim_cfg.ctrl_dt_s, -clip, clip)
+        obs = np.concatenate([error, state.rpy_rad(), state.velocity_mps,
+                              state.angular_velocity_rad_s, self.history.ravel(),
+                              self.integral]).astype(np.float32)
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
     def terminated(self, state: QuadState) -> bool:

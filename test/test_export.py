@@ -20,7 +20,8 @@ from quad_rl.training import train
 HYPER = {'ppo': {'n_steps': 128, 'batch_size': 64},
          'sac': {'learning_starts': 100, 'batch_size': 32, 'buffer_size': 2000}}
 STEPS = {'ppo': 512, 'sac': 256}
-TASK = {'episode_s': 2.0, 'action_scale': 0.15, 'action_history_steps': 2}
+TASK = {'episode_s': 2.0, 'action_scale': 0.15, 'action_history_steps': 2,
+        'error_integral_clip_m_s': 0.5}
 
 
 def trained(root: Path, algo: str) -> Path:
@@ -42,7 +43,8 @@ def test_onnx_actions_are_sb3_actions_on_1000_recorded_observations(
     onnx, sidecar = export_onnx(run)
     assert (onnx, sidecar) == (run / 'policy.onnx', run / 'policy.json')
     observations = recorded_observations(run, 1000)
-    assert observations.shape == (1000, 12 + 4 * 2) and len(np.unique(observations, axis=0)) > 900
+    assert observations.shape == (1000, 12 + 4 * 2 + 3)
+    assert len(np.unique(observations, axis=0)) > 900
     # float32 inference by two libraries: the same operations, summed in another order.
     assert onnx_deviation(run, onnx, observations) <= 1e-5
     meta = json.loads(sidecar.read_text())
@@ -50,7 +52,7 @@ def test_onnx_actions_are_sb3_actions_on_1000_recorded_observations(
     assert meta['action']['action_scale'] == 0.15
     assert meta['action']['hover_rpm'] == pytest.approx(SimConfig().hover_rpm)
     assert [e['slice'] for e in meta['observation']['layout']] == [
-        [0, 3], [3, 6], [6, 9], [9, 12], [12, 20]]
+        [0, 3], [3, 6], [6, 9], [9, 12], [12, 20], [20, 23]]
     assert meta['observation']['normalization']['folded_in']
 
 

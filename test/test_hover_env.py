@@ -1,11 +1,15 @@
 """The in-process hover env honours the gymnasium contract."""
 
+import dataclasses
 import warnings
 
 import numpy as np
+import pytest
 from gymnasium.utils.env_checker import check_env
 
-from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.config import ConfigError
+from quad_rl.hover_env import HoverEnv, HoverTask, HoverTaskConfig
+from quad_rl.physics import SimConfig
 
 
 def test_passes_the_gymnasium_env_checker_without_warnings():
@@ -43,3 +47,39 @@ def test_observation_carries_the_action_history():
     env.reset(seed=0)
     obs, *_ = env.step(np.array([0.5, -0.5, 0.25, 0.0]))
     assert np.allclose(obs[12:16], [0.5, -0.5, 0.25, 0.0]) and np.allclose(obs[16:], 0.0)
+
+
+def test_observation_ends_with_the_clipped_integral_of_the_position_error():
+    # The integral advances by error * dt with each step's observation, each axis held within
+    # the clip; a reset clears it; it is not observed unless asked for.
+    assert HoverEnv().observation_space.shape == (12 + 4 * 15,)
+    task = HoverTaskConfig(action_history_steps=0, error_integral_clip_m_s=0.02)
+    env = HoverEnv(task, SimConfig(ground_effect=False))
+    obs, _ = env.reset(seed=3)
+    assert obs.shape == (15,) and np.all(obs[12:] == 0.0)
+    dt, integral, clipped = env.sim.cfg.ctrl_dt_s, np.zeros(3), np.zeros(3, bool)
+    for _ in range(6):
+        obs, *_ = env.step(np.zeros(4))
+        integral = np.clip(integral + obs[:3].astype(float) * dt, -0.02, 0.02)
+        clipped |= np.abs(integral) == 0.02
+        np.testing.assert_allclose(obs[12:], integral, rtol=0, atol=1e-7)
+    assert clipped.any() and not clipped.all()  # one axis reached the clip, one did not
+    obs, _ = env.reset(seed=3)
+    assert np.all(obs[12:] == 0.0)
+
+
+def test_the_error_integral_does_not_wind_up_past_its_clip():
+    # Held at the clip for a long time, it leaves it with the first step of opposite error.
+    task = HoverTask(HoverTaskConfig(error_integral_clip_m_s=0.1), SimConfig())
+    state = HoverEnv().sim.state
+    dt = SimConfig().ctrl_dt_s
+    for _ in range(100):
+        task.observe(dataclasses.replace(state, position_m=task.target + 0.5), np.zeros(4))
+    obs = task.observe(dataclasses.replace(state, position_m=task.target - 0.5), np.zeros(4))
+    np.testing.assert_allclose(obs[-3:], 0.1 - 0.5 * dt, rtol=1e-6)
+
+
+def test_a_negative_error_integral_clip_is_one_line_naming_it():
+    with pytest.raises(ConfigError) as err:
+        HoverEnv(HoverTaskConfig(error_integral_clip_m_s=-1.0))
+    assert str(err.value).startswith('error_integral_clip_m_s=') and '\n' not in str(err.value)
