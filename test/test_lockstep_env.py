@@ -8,6 +8,7 @@ from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.physics import SimConfig
 from quad_rl.reward import RewardConfig
 from quad_rl.ros.lockstep_env import LockstepHoverEnv, LockstepVecEnv
 
@@ -30,6 +31,15 @@ def rollout(env, seeds) -> list[np.ndarray]:
             if terminated or truncated:
                 break
     return rows
+
+
+def graph_rollout(seeds, **env_kwargs) -> list[np.ndarray]:
+    """rollout() of a LockstepHoverEnv made with ``env_kwargs``, closed after it."""
+    env = LockstepHoverEnv(**env_kwargs)
+    try:
+        return rollout(env, seeds)
+    finally:
+        env.close()
 
 
 def assert_same(rows, twin) -> None:
@@ -62,13 +72,25 @@ def test_with_disturbances_the_graph_env_still_matches(ros_env, ros_namespace, m
     seeds = [31, 32]
     twin = rollout(HoverEnv(TASK, reward=REWARD, disturbance=disturbance), seeds)
     calm = rollout(HoverEnv(TASK, reward=REWARD), seeds)
-    env = LockstepHoverEnv(TASK, reward=REWARD, mode=mode, namespace=ros_namespace,
-                           log_dir=tmp_path, disturbance=disturbance)
-    try:
-        rows = rollout(env, seeds)
-    finally:
-        env.close()
+    rows = graph_rollout(seeds, task=TASK, reward=REWARD, mode=mode, namespace=ros_namespace,
+                         log_dir=tmp_path, disturbance=disturbance)
     assert np.max(np.abs(twin[5][:3] - calm[5][:3])) > 1e-4  # the disturbance acts
+    assert_same(rows, twin)
+
+
+@pytest.mark.slow
+def test_a_randomized_vehicle_and_the_error_integral_match_over_the_graph(
+        ros_env, ros_namespace, tmp_path):
+    # The simulator node draws each episode's vehicle from the seed it is reset with, as the
+    # in-process simulator does; the error integral is the task's, on both sides.
+    task = HoverTaskConfig(episode_s=1.0, error_integral_clip_m_s=0.5)
+    sim = SimConfig(mass_randomization=0.1, thrust_randomization=0.05, drag_randomization=0.3)
+    seeds = [41, 42]
+    twin = rollout(HoverEnv(task, sim, reward=REWARD), seeds)
+    nominal = rollout(HoverEnv(task, reward=REWARD), seeds)
+    rows = graph_rollout(seeds, task=task, sim=sim, reward=REWARD, mode='composed',
+                         namespace=ros_namespace, log_dir=tmp_path)
+    assert np.max(np.abs(twin[5][:3] - nominal[5][:3])) > 1e-4  # the randomization acts
     assert_same(rows, twin)
 
 
