@@ -192,6 +192,7 @@ class OdometryEncoder:
     angular); the covariances are zero (unknown)."""
 
     def __init__(self, frame_id: str = 'world', child_frame_id: str = 'base_link'):
+        self.frames = (frame_id, child_frame_id)
         w = _Writer()
         self._stamp_at = _write_header(w, frame_id)
         w.string(child_frame_id)
@@ -233,6 +234,13 @@ def decode_odometry(data, what: str = 'odom'):
     r.skip_doubles(36)
     r.end()
     return stamp, frame_id, child, pose, twist
+
+
+def header_frame_id(data, what: str = 'message') -> str:
+    """The header.frame_id of a stamped message's bytes (the Header comes first)."""
+    r = _Reader(data, what)
+    r.stamp_ns()
+    return r.string()
 
 
 def decode_wrench(data, what: str = 'wrench'):
