@@ -171,7 +171,6 @@ class PeriodicEvaluation:
         self.best = min(((int(c), float(d)) for _, _, d, c, _ in
                          (r.split(',') for r in rows)), default=None)
         self.next = (resumed_at // cfg.eval_every_steps + 1) * cfg.eval_every_steps
-        self.env = in_process_env(cfg)
         self.wall_s = 0.0  # spent evaluating, s
 
     def due(self, timesteps: int) -> bool:
@@ -179,7 +178,14 @@ class PeriodicEvaluation:
 
     def run(self, model, vecnorm, timesteps: int, train_wall_s: float) -> dict:
         started = time.monotonic()
-        result = fly_and_score(self.env, deterministic_act(model, vecnorm), self.cfg.eval_seeds)
+        # A fresh env each time: an env counts its episodes, and the disturbance of an episode
+        # is seeded by that count, so a reused env would fly other gusts at every evaluation
+        # (and a resumed run other ones than the run it continues).
+        env = in_process_env(self.cfg)
+        try:
+            result = fly_and_score(env, deterministic_act(model, vecnorm), self.cfg.eval_seeds)
+        finally:
+            env.close()
         with self.path.open('a') as f:
             f.write(f'{timesteps},{train_wall_s:.3f},{result["mean_distance_last_5s_m"]:.6g},'
                     f'{result["crashes"]},{result["mean_rotor_rpm"]:.6g}\n')
@@ -199,9 +205,6 @@ class PeriodicEvaluation:
     def hovers(self, result: dict) -> bool:
         return bool(self.cfg.stop_distance_m and result['crashes'] == 0
                     and result['mean_distance_last_5s_m'] < self.cfg.stop_distance_m)
-
-    def close(self) -> None:
-        self.env.close()
 
 
 def record_weights(logger, weights: np.ndarray, q_values: np.ndarray) -> None:
@@ -383,7 +386,6 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
             self.log.close()
             if self.evals is not None:
                 eval_wall_s[0] = self.evals.wall_s
-                self.evals.close()
 
     started = time.monotonic()
     eval_wall_s = [0.0]  # time spent in evaluations during training, set when it ends

@@ -408,3 +408,23 @@ def test_evaluations_and_episodes_reach_tensorboard_and_the_best_policy_is_kept(
     assert again['mean_distance_last_5s_m'] == pytest.approx(
         evals['mean_distance_last_5s_m'][best], rel=1e-5)
     assert (run / 'evals.png').stat().st_size > 0
+
+
+def test_every_evaluation_during_training_flies_the_held_out_episodes_of_evaluate(tmp_path):
+    """Under a disturbance, whose gusts are seeded by the episode's number in its env: the
+    second evaluation of an unchanged policy flies what the first did, and what evaluate()
+    flies, so evaluations compare policies, not gusts (and a resumed run's match its twin's)."""
+    from stable_baselines3 import PPO
+    from quad_rl.evaluation import evaluate
+    cfg = config(graph='in-process', eval_every_steps=64, eval_seeds=[10000, 10001],
+                 disturbance={'models': ['gaussian'], 'gaussian': {'sigma_n': [0.05] * 3}})
+    model = PPO('MlpPolicy', in_process_env(cfg), seed=0, device='cpu')
+    model.save(str(tmp_path / 'policy.zip'))
+    evals = quad_rl.training.PeriodicEvaluation(cfg, tmp_path / 'evals.csv', 0)
+    first, second = (evals.run(model, None, steps, 0.0) for steps in (64, 128))
+    again = evaluate(tmp_path / 'policy.zip', cfg, cfg.eval_seeds)
+    distances = [[e['distance_m'] for e in r['episodes']] for r in (first, second, again)]
+    assert distances[0] == distances[1] == distances[2]
+    calm = evaluate(tmp_path / 'policy.zip', dataclasses.replace(cfg, disturbance={}),
+                    cfg.eval_seeds)
+    assert [e['distance_m'] for e in calm['episodes']] != distances[0]  # the gusts act
