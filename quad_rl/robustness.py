@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from quad_rl.config import ConfigError, require
-from quad_rl.files import write_atomically
+from quad_rl.files import write_atomically, write_csv
 from quad_rl.stats import wilson
 
 if TYPE_CHECKING:  # the simulator and the learners are imported by what flies, not --help
@@ -166,10 +166,8 @@ def write_table(rows: list[dict], out: Path) -> list[Path]:
     """robustness.csv (every cell), robustness.md (distance and crashes per condition and
     policy) and robustness.png (the heat map of the distances, crashes marked)."""
     out.mkdir(parents=True, exist_ok=True)
-    columns = list(rows[0])
     csv_path = out / 'robustness.csv'
-    body = ''.join(','.join(str(r[c]) for c in columns) + '\n' for r in rows)
-    write_atomically(csv_path, lambda tmp: Path(tmp).write_text(','.join(columns) + '\n' + body))
+    write_csv(csv_path, rows)
     policies = list(dict.fromkeys(r['policy'] for r in rows))
     cell = {(r['policy'], r['condition']): r for r in rows}
     n = rows[0]['episodes']

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from quad_rl.experiments.plan import ExperimentConfig, Run
-from quad_rl.files import write_atomically
+from quad_rl.files import write_atomically, write_csv
 from quad_rl.stats import holm, mean_ci, wilson
 
 
@@ -147,12 +147,12 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
     """results.csv and results.md (which shows the figures beside the table)."""
     rows = summarize(exp, runs, logs)
     csv_path = directory / 'results.csv'
-    _write_csv(csv_path, rows)
+    write_csv(csv_path, rows)
     written = [csv_path]
     tested = contrasts(exp, runs, logs)
     if tested:
         written.append(directory / 'contrasts.csv')
-        _write_csv(written[-1], tested)
+        write_csv(written[-1], tested)
     budget = exp.budgets[budget_name]
     header = list(exp.axes) + ['condition', 'seeds', 'distance [m]', 'uncrashed [m]',
                                'crash rate', 'rotor speed [rpm]', 'train distance [m]',
@@ -198,10 +198,3 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
     md_path = directory / 'results.md'
     write_atomically(md_path, lambda tmp: Path(tmp).write_text('\n'.join(lines)))
     return written + [md_path]
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    columns = list(rows[0])
-    write_atomically(path, lambda tmp: Path(tmp).write_text(
-        ','.join(columns) + '\n' + ''.join(
-            ','.join(str(row[c]) for c in columns) + '\n' for row in rows)))
