@@ -6,21 +6,19 @@ trajectory, the correlation of the reward with mean_pid's. ``quad-rl focus``."""
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from quad_rl.config import ConfigError, require
-from quad_rl.files import write_atomically
-from quad_rl.reward import NUM_EVALUATORS, MultiPidReward, RewardConfig
+from quad_rl.files import write_atomically, write_csv
+from quad_rl.reward import (DISAGREE_Q, NUM_EVALUATORS, MultiPidReward, RewardConfig,
+                            weight_focus)
 
 TRAJECTORIES_FILE = 'assets/focus_trajectories.npz'
 # Seeds of the flown trajectories' starts and disturbances: used by nothing else.
 FIRST_SEED = 40000
-# The evaluators disagree at a step when their Q values span more than this.
-DISAGREE_Q = 0.1
 # Learned mode is measured after this many passes of online learning over the set.
 LEARNED_PASSES = 10
 # (name, label, reward parameters): every mode that weighs the evaluators, the attention both
@@ -111,11 +109,8 @@ def weigh(params: dict, seed: int, trajectories: dict[str, np.ndarray]) -> dict[
 
 def summarize(series: dict) -> dict:
     """A trajectory's focus statistics from weigh()'s series."""
-    w, q = series['weights'], series['q']
-    worst = w[np.arange(len(w)), q.argmin(axis=1)]
-    disagree = (q.max(axis=1) - q.min(axis=1)) > DISAGREE_Q
-    p = np.abs(w) / np.maximum(np.abs(w).sum(axis=1, keepdims=True), 1e-300)
-    entropy = -np.sum(np.where(p > 0, p * np.log(np.where(p > 0, p, 1.0)), 0.0), axis=1)
+    w = series['weights']
+    worst, disagree, entropy = weight_focus(w, series['q'])
     reward, mean_pid = series['reward'], series['mean_pid']
     corr = (float(np.corrcoef(reward, mean_pid)[0, 1])
             if np.std(reward) > 0 and np.std(mean_pid) > 0 else float('nan'))
@@ -149,13 +144,7 @@ def write(rows: list[dict], shown: dict, out: Path) -> list[Path]:
     """focus.csv, focus.md (per variant and trajectory, means over seeds) and focus.png."""
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / 'focus.csv'
-
-    def write_csv(tmp):
-        with open(tmp, 'w', newline='') as f:  # csv quotes the labels' commas
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-    write_atomically(csv_path, write_csv)
+    write_csv(csv_path, rows)  # quotes the labels' commas
     trajectories = list(dict.fromkeys(r['trajectory'] for r in rows))
     lines = ['# Focus of the reward weights', '',
              f'Per variant and trajectory, the mean over attention seeds of: the mean weight '
@@ -200,9 +189,8 @@ def _plot(shown: dict, path: Path) -> None:
         for j, t in enumerate(trajectories):
             ax, s = axes[i, j], series[t]
             time = np.arange(len(s['q'])) / 30.0
-            spread = s['q'].max(axis=1) - s['q'].min(axis=1)
-            worst = s['weights'][np.arange(len(time)), s['q'].argmin(axis=1)]
-            ax.fill_between(time, 0, 1, where=spread > DISAGREE_Q, color='0.9', lw=0,
+            worst, disagree, _ = weight_focus(s['weights'], s['q'])
+            ax.fill_between(time, 0, 1, where=disagree, color='0.9', lw=0,
                             label=f'Q spread > {DISAGREE_Q:g}')
             ax.plot(time, worst, color='tab:red', lw=1, label='weight on the worst')
             ax.axhline(1 / NUM_EVALUATORS, color='0.4', ls=':', lw=0.8, label='1/5')

@@ -215,6 +215,24 @@ class PidEvaluator:
         return PidEvaluation(q, d, error_m, self._integral_m_s, motion_m, terms)
 
 
+# The evaluators disagree at a step when their Q values span more than this.
+DISAGREE_Q = 0.1
+
+
+def weight_focus(weights: np.ndarray, q_values: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a reward's weights go, per step (the evaluators on the last axis): the weight on
+    the evaluator doing worst (lowest Q; 1/5 is the mean's), whether the Q values span more
+    than DISAGREE_Q, and the entropy of |w| / sum |w| in nats (ln 5 when all are equal, 0 for
+    one evaluator)."""
+    w, q = np.asarray(weights, dtype=float), np.asarray(q_values, dtype=float)
+    worst = np.take_along_axis(w, q.argmin(axis=-1)[..., None], axis=-1)[..., 0]
+    disagree = np.ptp(q, axis=-1) > DISAGREE_Q
+    p = np.abs(w) / np.maximum(np.abs(w).sum(axis=-1, keepdims=True), 1e-300)
+    entropy = -np.sum(np.where(p > 0, p * np.log(np.where(p > 0, p, 1.0)), 0.0), axis=-1)
+    return worst, disagree, entropy
+
+
 @dataclasses.dataclass
 class RewardOutput:
     """One reward step."""

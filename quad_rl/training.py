@@ -24,6 +24,7 @@ from quad_rl.evaluation import (SERIES, deterministic_act, evaluate, fly_and_sco
 from quad_rl.files import write_atomically
 from quad_rl.plots import plot_evaluations
 from quad_rl.processes import NodeLost
+from quad_rl.reward import weight_focus
 from quad_rl.train_config import algorithm_class, TrainConfig
 
 # Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
@@ -209,20 +210,16 @@ class PeriodicEvaluation:
 
 def record_weights(logger, weights: np.ndarray, q_values: np.ndarray) -> None:
     """An attention mode's weights of one step into the means TensorBoard gets: each
-    evaluator's weight w_j, the weight on the one doing worst (lowest Q; 0.2 is the mean's),
-    also over the steps where the Q values span more than focus.DISAGREE_Q only, and the
-    entropy of |w| / sum |w| (the weights are convex until the learned mode moves them),
-    nats: ln 5 = 1.61 when all are equal, 0 for one evaluator."""
-    from quad_rl.focus import DISAGREE_Q
+    evaluator's weight w_j, the weight on the one doing worst (also over the steps where the
+    evaluators disagree only) and the entropy of the weights (reward.weight_focus; the
+    weights are convex until the learned mode moves them)."""
     for i, w in enumerate(weights):
         logger.record_mean(f'reward/weight_{i}', float(w))
-    worst = float(weights[int(np.argmin(q_values))])
-    logger.record_mean('reward/weight_on_worst', worst)
-    if np.ptp(q_values) > DISAGREE_Q:
-        logger.record_mean('reward/weight_on_worst_disagree', worst)
-    p = np.abs(weights) / max(float(np.sum(np.abs(weights))), 1e-300)
-    p = p[p > 0]
-    logger.record_mean('reward/weight_entropy', float(-np.sum(p * np.log(p))))
+    worst, disagree, entropy = weight_focus(weights, q_values)
+    logger.record_mean('reward/weight_on_worst', float(worst))
+    if disagree:
+        logger.record_mean('reward/weight_on_worst_disagree', float(worst))
+    logger.record_mean('reward/weight_entropy', float(entropy))
 
 
 RESUME_STATE = 'latest_resume.pkl'
