@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.config import ConfigError, load_ros_yaml, merge, require, split_params
+from quad_rl.config import (ConfigError, load_ros_yaml, merge, read_ros_value, require,
+                            split_params)
 
 
 def make_vec_env(cfg, log_dir: Path):
@@ -438,7 +439,6 @@ def learner_ros_args(ros: list[str]) -> tuple[str | None, dict]:
     of a section) and the ``ros__parameters`` that ``--params-file`` gives the node
     ``learner`` are keys of the training config, over the recipe. Anything else (other
     remappings, --log-level, ...) would be dropped, so it is a one-line ConfigError."""
-    import yaml
     namespace, params, files = None, {}, []
     pairs = iter(ros)
     for flag in pairs:
@@ -458,15 +458,11 @@ def learner_ros_args(ros: list[str]) -> tuple[str | None, dict]:
         if flag in ('-r', '--remap'):
             namespace = text
             continue
-        try:
-            parsed = yaml.safe_load(text)
-        except yaml.YAMLError:
-            parsed = text
         section = params
         *path, last = name.split('.')
         for key in path:
             section = section.setdefault(key, {})
-        section[last] = parsed
+        section[last] = read_ros_value(text)
     from_files: dict = {}  # -p over the files, as rcl applies them
     for path in files:
         from_files = merge(from_files, load_ros_yaml(path, f'{namespace or ""}/learner'))

@@ -133,6 +133,15 @@ _RosYamlLoader.add_implicit_resolver(
     list('-+0123456789.'))
 
 
+def read_ros_value(text: str) -> Any:
+    """A ``-p NAME:=VALUE`` value read as YAML the way rcl reads it (``1e9`` a number); text
+    that is no YAML stays the text."""
+    try:
+        return yaml.load(text, Loader=_RosYamlLoader)
+    except yaml.YAMLError:
+        return text
+
+
 def read_yaml_mapping(path: str | Path, what: str) -> dict:
     """A YAML file that must hold a mapping (numbers read as rcl reads them); a one-line
     ConfigError if it cannot be read or is not a mapping."""

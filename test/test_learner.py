@@ -48,6 +48,17 @@ def test_parameter_files_apply_to_the_learner_under_p(tmp_path):
     assert learner_ros_args(args) == ('/lab', {'seed': 5, 'task': {'action_scale': 0.2}})
 
 
+def test_parameter_values_are_read_as_rcl_reads_them():
+    """``1e9`` is a number to rcl (and in the training YAML files), not the string PyYAML's
+    YAML 1.1 makes of it."""
+    from quad_rl.cli import learner_ros_args
+    args = ['-p', 'task.episode_s:=1e9', '-p', 'hyperparameters.learning_rate:=3e-4',
+            '-p', 'eval_seeds:=[10000, 10001]']
+    assert learner_ros_args(args) == (None, {
+        'task': {'episode_s': 1e9}, 'hyperparameters': {'learning_rate': 3e-4},
+        'eval_seeds': [10000, 10001]})
+
+
 @pytest.mark.slow
 def test_the_learner_trains_on_the_node_set_its_ros_arguments_name(ros_env, ros_namespace,
                                                                    tmp_path):
