@@ -4,7 +4,6 @@ summary (``quad-rl report <bag>``). ROS-free: bags are read with rosbags."""
 
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +13,7 @@ import numpy as np
 from quad_rl.bags.index import describe_missed
 from quad_rl.bags.reader import Bag
 from quad_rl.bags.topics import BagError, split_topic
-from quad_rl.files import write_atomically
+from quad_rl.files import write_atomically, write_csv
 
 DEFAULT_TARGET_M = (0.0, 0.0, 1.0)
 
@@ -159,13 +158,7 @@ def write_summary(rows: list[dict], out: Path, bag_path: Path,
             # n/a where no episode has the value (a PID bag's reward), without a warning
             overall[k] = float(np.nanmean(values)) if (~np.isnan(values)).any() else np.nan
 
-    def write_csv(tmp):
-        with open(tmp, 'w', newline='') as f:
-            writer = csv.DictWriter(f, keys)
-            writer.writeheader()
-            for r in rows + [overall]:
-                writer.writerow({k: _fmt(r.get(k)) for k in keys})
-    write_atomically(out / 'summary.csv', write_csv)
+    write_csv(out / 'summary.csv', [{k: _fmt(r.get(k)) for k in keys} for r in rows + [overall]])
     shown = [k for k in ('namespace', 'episode', 'seed', 'outcome', 'states', 'duration_s',
                          'distance_start_m', 'distance_last_5s_m', 'rotor_speed_mean_rad_s',
                          'return', 'force_mean_n', 'wind_mean_mps') if k in keys]
