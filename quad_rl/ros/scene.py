@@ -50,14 +50,13 @@ class Vehicle:
     """One namespace's view: the newest state and the force and target it is shown with."""
 
     frame: str = ''              # odom's header.frame_id (the world frame)
-    child_frame: str = ''        # odom's child_frame_id (<ns>/base_link)
     stamp_ns: int = -1           # -1: no state yet
     pose: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # x, y, z, qx, qy, qz, qw
     target: list | None = None   # None: no reward/description yet (nothing to show)
     force: tuple = (0.0, 0.0, 0.0)
 
     def take_odom(self, data: bytes) -> None:
-        self.stamp_ns, self.frame, self.child_frame, self.pose, _ = decode_odometry(data)
+        self.stamp_ns, self.frame, _, self.pose, _ = decode_odometry(data)
 
     def take_wrench(self, data: bytes) -> None:
         self.force = decode_wrench(data)[1]
