@@ -24,11 +24,13 @@ def generate_launch_description():
         SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', os.environ.get(
             'FASTRTPS_DEFAULT_PROFILES_FILE', os.path.join(config, 'fastdds_localhost.xml'))),
         Node(package='quad_rl', executable='simulator', namespace=ns, output='screen',
+             # odom_subscribers: the learner and the reward node must get each first state.
              parameters=[os.path.join(config, 'simulator.yaml'),
-                         {'initial_position_m': [0.0, 0.0, 1.0]}]),
-        # Must match the reward section of config/train_hover.yaml, which the learner uses.
+                         {'initial_position_m': [0.0, 0.0, 1.0], 'odom_subscribers': 2}]),
+        # Must match the reward section of config/train_hover.yaml, which the learner uses;
+        # reward_subscribers: the learner must get each first reward.
         Node(package='quad_rl', executable='reward', namespace=ns, output='screen',
-             parameters=[{'mode': 'env', 'k_exponent': 0.5}]),
+             parameters=[{'mode': 'env', 'k_exponent': 0.5, 'reward_subscribers': 1}]),
         Node(package='quad_rl', executable='learner', output='screen',
              arguments=['--n-envs', '1', '--steps', LaunchConfiguration('steps')],
              on_exit=Shutdown(reason='the learner has finished')),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from stable_baselines3.common.env_checker import check_env
@@ -164,6 +166,31 @@ def test_graph_env_passes_the_sb3_env_checker(ros_env, ros_namespace):
     env = LockstepHoverEnv(TASK, reward=REWARD, mode='composed', namespace=ros_namespace)
     try:
         check_env(env, warn=True)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize('disturbance', [None, {'models': ['gaussian']}])
+def test_the_nodes_wait_at_each_reset_for_every_listener_the_env_graph_has(
+        ros_env, ros_namespace, disturbance):
+    """The simulator's odom_subscribers and the reward node's reward_subscribers, set by the
+    env, are the subscriptions its graph really has (the learner, the reward and disturbance
+    nodes): each episode's first state and reward, published once, must reach all of them."""
+    env = LockstepHoverEnv(TASK, reward=REWARD, mode='composed', namespace=ros_namespace,
+                           disturbance=disturbance)
+    try:
+        peers = {node.get_name(): node for node in env.peers._nodes}
+        listeners = {}
+        for name, topic in (('simulator', 'odom'), ('reward', 'reward')):
+            pub = next(p for p in peers[name].publishers if p.topic_name.endswith(f'/{topic}'))
+            deadline = time.monotonic() + 5.0
+            while (pub.get_subscription_count() != peers[name].count_subscribers(pub.topic_name)
+                   and time.monotonic() < deadline):
+                time.sleep(0.01)
+            listeners[name] = pub.get_subscription_count()
+        assert listeners == {'simulator': peers['simulator'].node_cfg.odom_subscribers,
+                             'reward': peers['reward'].node_cfg.reward_subscribers}
+        assert listeners['simulator'] == (3 if disturbance else 2)
     finally:
         env.close()
 

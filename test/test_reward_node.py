@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import subprocess
+import threading
 import time
 import uuid
 
@@ -244,6 +245,44 @@ def test_reset_rejects_unknown_or_bad_parameters_and_parameters_are_fixed(graph)
     results = g.node.set_parameters([Parameter('mode', value='softmin')])
     assert not results[0].successful and 'mode' in results[0].reason
     assert g.node.get_parameter('mode').value == 'env'
+
+
+def test_a_reset_waits_for_reward_subscribers_so_a_late_one_gets_the_first_reward(
+        graph, namespace):
+    """reward_subscribers=2: the probe, and a subscriber made 0.3 s into the reset. The
+    episode's first state, published as soon as the reset has answered, reaches both; without
+    the wait the reset answers at once and the late subscriber misses the first reward."""
+    import rclpy
+    g = graph(mode='mean_pid', reward_subscribers=2)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    stamps: list[int] = []
+    nodes: list[Node] = []
+
+    def join() -> None:
+        nodes.append(Node('late_listener', context=context, namespace=namespace))
+        nodes[0].create_subscription(JointState, 'reward', lambda m: stamps.append(
+            stamp_ns(m.header.stamp)), LOOP_QOS)
+    joiner = threading.Timer(0.3, join)
+    try:
+        joiner.start()
+        future = g.probe.reset_client.call_async(SetParameters.Request())
+        g.executor.spin_until_future_complete(future, timeout_sec=10.0)
+        assert future.done() and future.result().results[0].successful
+        g.send([0.1, 0.0, 0.9])
+        joiner.join()
+        executor = EventsExecutor(context=context)
+        executor.add_node(nodes[0])
+        deadline = time.monotonic() + 3.0
+        while not stamps and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+        assert stamps == [g.stamp]
+    finally:
+        joiner.join()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 def test_bad_weights_file_is_a_one_line_config_error(rclpy_context, tmp_path):

@@ -42,10 +42,14 @@ def node_set_parameters(task: HoverTaskConfig, sim: SimConfig, reward: RewardCon
     sim_params = {f.name: getattr(sim, f.name) for f in dataclasses.fields(SimConfig)}
     sim_params['wait_for_disturbance'] = bool(disturbance)
     sim_params['publish_clock'] = publish_clock  # one simulator per graph: docs/design.md §3
+    # The learner, the reward node and the disturbance node listen to odom, the learner to
+    # reward: an episode's first state and reward, published once, must reach them.
+    sim_params['odom_subscribers'] = 3 if disturbance else 2
     reward = dataclasses.replace(reward or RewardConfig(mode='env'),
                                  target_position_m=list(task.target_position_m),
                                  dt_s=sim.ctrl_dt_s)
-    params = {'simulator': sim_params, 'reward': dataclasses.asdict(reward)}
+    params = {'simulator': sim_params,
+              'reward': dict(dataclasses.asdict(reward), reward_subscribers=1)}
     if disturbance:
         params['disturbance'] = dict(flatten_parameters(disturbance),
                                      ctrl_freq_hz=sim.ctrl_freq_hz, pyb_freq_hz=sim.pyb_freq_hz)

@@ -85,11 +85,18 @@ def run_node(factory, args=None, serve=None) -> int:
     return status
 
 
-def wait_for_known_subscribers(node, publishers, timeout_s: float = 2.0) -> bool:
+def wait_for_known_subscribers(node, publishers, timeout_s: float = 2.0,
+                               at_least: dict | None = None) -> bool:
     """Wait until each publisher is matched with every subscription the graph already lists
-    for its topic: called at an episode start, so an observer that joined before (a recorder,
-    a monitor) gets the episode from its first message."""
+    for its topic, and with at least ``at_least[publisher]`` subscriptions where given: called
+    at an episode start, so an observer that joined before (a recorder, a monitor) gets the
+    episode from its first message. The explicit count is for a peer known to listen: its
+    side of discovery may finish (it sees us, and goes on) before ours, and what we publish
+    meanwhile never reaches it."""
+    at_least = at_least or {}
+
     def matched() -> bool:
-        return all(pub.get_subscription_count() >= node.count_subscribers(pub.topic_name)
+        return all(pub.get_subscription_count() >= max(node.count_subscribers(pub.topic_name),
+                                                       at_least.get(pub, 0))
                    for pub in publishers)
     return wait_until(matched, timeout_s)

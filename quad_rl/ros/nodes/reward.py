@@ -67,10 +67,17 @@ class RewardNodeConfig:
                               'state (not the per-episode evaluator state), loaded at start '
                               'if it exists and saved (atomically) on shutdown; empty = '
                               'neither')
+    reward_subscribers: int = field(0, low=0,
+                                    doc='At an episode start (reward/reset), wait (up to 2 s) '
+                                        'until reward has this many matched subscribers, e.g. '
+                                        '1: the learner, whose discovery of us may finish '
+                                        'first.')
 
     def validate(self) -> None:
         require(isinstance(self.weights_path, str), 'weights_path', self.weights_path,
                 'a file path or an empty string')
+        require(isinstance(self.reward_subscribers, int) and self.reward_subscribers >= 0,
+                'reward_subscribers', self.reward_subscribers, 'an integer >= 0')
 
 
 def mode_summary(cfg: RewardConfig, node_cfg: RewardNodeConfig) -> str:
@@ -190,7 +197,8 @@ class RewardNode(Node):
             return answer_reset(self, response, exc)
         self.reward.reset()
         self._last_reset = {name: values.get(name) for name in EPISODE_FIELDS}
-        wait_for_known_subscribers(self, (self._reward_pub, self._description_pub))
+        wait_for_known_subscribers(self, (self._reward_pub, self._description_pub),
+                                   at_least={self._reward_pub: self.node_cfg.reward_subscribers})
         self._publish_description()
         return answer_reset(self, response)
 

@@ -25,7 +25,7 @@ from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELD
                                   ROTOR_CMD, ROTOR_SPEED, SIM_RESET, START_FIELDS, WIND, WRENCH,
                                   answer_reset, decode_rotor_command, encode_state, parse_reset,
                                   rotor_encoder, stamp_ns, ticks_to_ns, ticks_to_stamp)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wait_until
+from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
 
 
 @dataclasses.dataclass
@@ -159,9 +159,8 @@ class SimulatorNode(Node):
         self._command = None
         now = self._now()
         self._prune(now)
-        wait_until(lambda: self._odom_pub.get_subscription_count()
-                   >= self.node_cfg.odom_subscribers, 2.0)
-        wait_for_known_subscribers(self, (self._odom_pub, self._rotor_pub, self._episode_pub))
+        wait_for_known_subscribers(self, (self._odom_pub, self._rotor_pub, self._episode_pub),
+                                   at_least={self._odom_pub: self.node_cfg.odom_subscribers})
         self._episode_pub.publish(String(data=json.dumps({
             'episode': self._resets, 'seed': kwargs.get('seed'), 'start_stamp_ns': now,
             'position_m': state.position_m.tolist()})))
