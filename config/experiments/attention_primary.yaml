@@ -47,6 +47,7 @@ budgets:
   # A first look only: the recipe has not converged at 50 k steps, and 3 seeds a variant
   # can show nothing but large effects.
   pilot: {steps: 50000, seeds: 3, eval_episodes: 10, train: {graph: in-process}}
-  paper: {steps: 100000, seeds: 10, eval_episodes: 20}
-  converged: {steps: 250000, seeds: 10, eval_episodes: 20}
+  # In process: for a seed it trains what the graph trains, bit for bit, and fastest.
+  paper: {steps: 100000, seeds: 10, eval_episodes: 20, train: {graph: in-process}}
+  converged: {steps: 250000, seeds: 10, eval_episodes: 20, train: {graph: in-process}}
 default_budget: converged
