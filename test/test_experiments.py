@@ -16,7 +16,8 @@ import yaml
 from scipy import stats
 
 from quad_rl.config import ConfigError, merge
-from quad_rl.experiments.plan import load_experiment, plan
+from quad_rl.experiments.cli import main as experiment_main
+from quad_rl.experiments.plan import load_experiment, plan, select
 from quad_rl.experiments.results import contrasts, verdict
 from quad_rl.stats import holm, mean_ci, wilson
 from quad_rl.training import EpisodeLog, read_episode_log
@@ -143,6 +144,44 @@ def test_contrasts_are_welch_tests_over_the_finished_seeds(tmp_path):
     assert first['p_holm'] == pytest.approx(3 * p)
     assert first['verdict'] == 'holds' and rows['env_closer']['verdict'] == 'contradicted'
     assert rows['rpm']['p'] > 0.05 and rows['rpm']['verdict'] == 'not shown'
+
+
+def test_only_runs_some_variants_and_their_contrasts_are_the_ones_tested(tmp_path, capsys):
+    modes = {'env': 'env', 'mean': 'mean_pid', 'soft': 'softmin'}
+    exp = load_experiment(_write(tmp_path, {
+        **GOOD, 'axes': {
+            'reward': [{'name': n, 'train': {'reward': {'mode': m}}} for n, m in modes.items()],
+            'clip': [{'name': n, 'train': {'reward': {'q_min': q}}}
+                     for n, q in (('printed', -10.0), ('zero', 0.0))]},
+        'budgets': {'reduced': {'steps': 100, 'seeds': 3, 'eval_episodes': 1}},
+        'contrasts': [{'name': 'mean_closer', 'a': {'reward': 'mean', 'clip': 'zero'},
+                       'b': {'reward': 'env', 'clip': 'zero'}},
+                      {'name': 'soft_closer', 'a': {'reward': 'soft', 'clip': 'zero'},
+                       'b': {'reward': 'env', 'clip': 'zero'}}]}))
+    runs = plan(exp, 'reduced', tmp_path / 'out')
+    chosen = select(exp, runs, ['reward=mean,env', 'clip=zero'])
+    assert sorted((run.variant_name, run.seed) for run in chosen) == [
+        (name, seed) for name in ('zero__env', 'zero__mean') for seed in range(3)]  # yaml order
+    assert select(exp, runs, []) == runs
+    for run in chosen:  # what a study run with that --only leaves
+        run.directory.mkdir(parents=True)
+        summary = {'mean_distance_last_5s_m': 0.1 * run.variant_name.endswith('env')
+                   + 0.01 * run.seed, 'crashes': 0, 'crash_rate': 0.0,
+                   'mean_rotor_rpm': 14000.0}
+        (run.directory / 'result.json').write_text(json.dumps({'conditions': {'none': summary}}))
+    rows = {r['contrast']: r for r in contrasts(exp, runs, {})}
+    assert rows['mean_closer']['verdict'] == 'holds' and (
+        rows['mean_closer']['p_holm'] == pytest.approx(rows['mean_closer']['p']))  # one test
+    assert rows['soft_closer']['n_a'] == 0 and rows['soft_closer']['verdict'] == 'not run'
+    for bad, message in (('lr=0.1', "--only='lr=0.1' is invalid: expected AXIS=LEVEL[,LEVEL"
+                                    "...] with an axis of clip, reward"),
+                         ('reward=pid', "--only reward='pid' is invalid: expected one of env, "
+                                        "mean, soft")):
+        assert experiment_main([str(tmp_path / 'exp.yaml'), '--only', bad, '--dry-run']) == 2
+        assert capsys.readouterr().err == f'quad-rl experiment: error: {message}\n'
+    experiment_main([str(tmp_path / 'exp.yaml'), '--only', 'reward=soft', '--dry-run',
+                     '--out', str(tmp_path / 'out')])
+    assert capsys.readouterr().out.count('todo') == 6  # soft's 3 seeds under both clips
 
 
 def test_training_metrics_separate_short_episodes_from_time_spent_far(tmp_path):

@@ -31,12 +31,17 @@ def main(argv=None, vec_env_factory=None) -> int:
                         "e.g. 10.0.0.1:6379 or auto (default: start a local instance)")
     parser.add_argument('--out', default='runs/experiments',
                         help='output root (default: runs/experiments)')
+    parser.add_argument('--only', nargs='+', metavar='AXIS=LEVEL[,LEVEL...]', default=[],
+                        help='run only the variants with these levels (e.g. '
+                        'reward=mean,focused termination=clipped), in the same run folders '
+                        'as the whole grid; the results still cover the whole grid and say '
+                        'which runs finished')
     parser.add_argument('--dry-run', action='store_true',
                         help='list the runs and what is left, run nothing')
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
     # Only now: the grid's modules import torch and the simulator (--help must not wait).
-    from quad_rl.experiments.plan import load_experiment, plan, shipped_names
+    from quad_rl.experiments.plan import load_experiment, plan, select, shipped_names
     from quad_rl.experiments.runner import RUN_DOMAINS, run_experiment, run_job
     if args.job:
         return run_job(Path(args.job), vec_env_factory)
@@ -50,7 +55,7 @@ def main(argv=None, vec_env_factory=None) -> int:
         exp = load_experiment(args.config)
         budget = args.budget or exp.default_budget
         if args.dry_run:
-            runs = plan(exp, budget, Path(args.out))
+            runs = select(exp, plan(exp, budget, Path(args.out)), args.only)
             for run in runs:
                 print(f'{"done" if run.done() else "todo"}  {run.directory}')
             b = exp.budgets[budget]
@@ -62,7 +67,7 @@ def main(argv=None, vec_env_factory=None) -> int:
                   f'{RUN_DOMAINS.start}..{RUN_DOMAINS.stop - 1} (its job.log names it)',
                   flush=True)
         return run_experiment(exp, budget, Path(args.out), args.jobs, backend=args.backend,
-                              address=args.address)
+                              address=args.address, only=args.only)
     except ConfigError as exc:
         print(f'quad-rl experiment: error: {exc}', file=sys.stderr)
         return 2

@@ -173,6 +173,24 @@ def _contrast(exp: ExperimentConfig, data, where: str) -> Contrast:
     return contrast
 
 
+def select(exp: ExperimentConfig, runs: list[Run], only: list[str]) -> list[Run]:
+    """The runs whose variant has, on each axis named in ``only`` (``AXIS=LEVEL[,LEVEL...]``
+    each), one of the levels named: a costly budget may run the variants of some contrasts
+    first, in the same run folders, and the rest later."""
+    chosen: dict[str, list[str]] = {}
+    for item in only:
+        axis, _, names = item.partition('=')
+        require(axis in exp.axes and names, '--only', item,
+                f'AXIS=LEVEL[,LEVEL...] with an axis of {", ".join(exp.axes)}')
+        known = [level.name for level in exp.axes[axis]]
+        for name in names.split(','):
+            require(name in known, f'--only {axis}', name, f'one of {", ".join(known)}')
+        chosen[axis] = chosen.get(axis, []) + names.split(',')
+    index = {axis: i for i, axis in enumerate(exp.axes)}
+    return [run for run in runs
+            if all(run.variant[index[axis]].name in names for axis, names in chosen.items())]
+
+
 def experiment_dir(exp: ExperimentConfig, budget: str, out: Path) -> Path:
     return out / exp.name / budget
 

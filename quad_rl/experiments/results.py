@@ -118,7 +118,8 @@ def contrasts(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.ndarra
                      't': float(t), 'p': float(p)})
     for row, adjusted in zip(rows, holm([r['p'] for r in rows])):
         row['p_holm'] = adjusted
-        row['verdict'] = verdict(row['claim'], row['mean_a'], row['mean_b'], adjusted)
+        row['verdict'] = (verdict(row['claim'], row['mean_a'], row['mean_b'], adjusted)
+                          if min(row['n_a'], row['n_b']) > 0 else 'not run')
     return rows
 
 
@@ -185,7 +186,9 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
                   f'Welch t-test over seeds per contrast, p Holm-adjusted over the study\'s '
                   f'{len(tested)} contrasts at α = {ALPHA:g}: **holds** when the adjusted p is '
                   'under α in the claimed direction, **contradicted** when under α the other '
-                  'way, **not shown** otherwise (and with fewer than two seeds a side).', '',
+                  'way, **not shown** otherwise (and with fewer than two seeds a side), '
+                  '**not run** while a side has no finished seed (it does not count in '
+                  'the correction).', '',
                   '| contrast | a | b | condition | metric | claim | a (n) | b (n) | p | '
                   'p (Holm) | verdict |', '|' + '---|' * 11]
         for r in tested:

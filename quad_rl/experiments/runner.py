@@ -21,7 +21,7 @@ from quad_rl.evaluation import SERIES
 from quad_rl.experiments.figures import write_figures
 from quad_rl.experiments.jobs import (RUN_DOMAINS, Pool, as_mapping, start_job,
                                       take_run_domain, write_job)
-from quad_rl.experiments.plan import ExperimentConfig, Run, experiment_dir, plan
+from quad_rl.experiments.plan import ExperimentConfig, Run, experiment_dir, plan, select
 from quad_rl.experiments.results import episode_logs, write_results
 from quad_rl.files import write_atomically
 from quad_rl.train_config import TrainConfig
@@ -87,11 +87,13 @@ def _save_evaluation(result: dict, run_dir: Path, condition: str) -> None:
 
 def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int | None,
                    progress: bool = True, backend: str = 'local',
-                   address: str | None = None) -> int:
-    """Run every unfinished run of the grid, each its own process on its own ROS domain, then
-    write the results. ``backend`` 'local': ``jobs`` at a time (default: the core count) on
-    this host; 'ray': as Ray tasks on the cluster at ``address`` (a local instance when None),
-    ``jobs`` at a time (default: the cluster's CPUs). 0: all finished; 130: interrupted (run
+                   address: str | None = None, only: list[str] | None = None) -> int:
+    """Run every unfinished run of the grid (of the variants ``only`` selects, see
+    :func:`quad_rl.experiments.plan.select`), each its own process on its own ROS domain, then
+    write the results of the whole grid, saying which runs finished. ``backend`` 'local':
+    ``jobs`` at a time (default: the core count) on this host; 'ray': as Ray tasks on the
+    cluster at ``address`` (a local instance when None), ``jobs`` at a time (default: the
+    cluster's CPUs). 0: all finished; 130: interrupted (run
     the same command again to finish); 1: a run failed (its job.log says why)."""
     from tqdm import tqdm
 
@@ -102,15 +104,16 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
                                                 run.cfg):
             raise ConfigError(f'{stored} holds another config than {exp.name} asks for now: '
                               'delete that run folder or use another --out')
-    pending = [run for run in runs if not run.done()]
+    pending = [run for run in select(exp, runs, only or []) if not run.done()]
     if backend == 'ray':
         from quad_rl.experiments.ray_backend import RayPool
         pool = RayPool(address, jobs)
     else:
         pool = LocalPool(jobs or os.cpu_count() or 1)
-    print(f'{exp.name} [{budget_name}]: {len(runs)} runs ({len(runs) - len(pending)} already '
-          f'finished), {len(pending)} to run, {pool.describe()}, '
-          f'{exp.budgets[budget_name].steps} steps each')
+    print(f'{exp.name} [{budget_name}]: {len(runs)} runs '
+          f'({sum(run.done() for run in runs)} already finished), {len(pending)} to run'
+          + (f' (--only {" ".join(only)})' if only else '')
+          + f', {pool.describe()}, {exp.budgets[budget_name].steps} steps each')
     stopping: list[int] = []
     old = {s: signal.signal(s, lambda signum, _f: stopping.append(signum))
            for s in (signal.SIGINT, signal.SIGTERM)}
