@@ -114,10 +114,12 @@ def train_config(args):
 
 def _train(args) -> int:
     from quad_rl.processes import NodeLost, apply_ros_environment
-    from quad_rl.train_config import record_resume
+    from quad_rl.train_config import record_resume, warm_start_source
     from quad_rl.training import request_stop, run_dir_for, train
 
     cfg, changes = train_config(args)
+    if not args.resume:
+        warm_start_source(cfg)  # a bad init_from is one line before a run folder or bag exists
     if cfg.graph != 'in-process':  # an external graph is found where the user started it
         _cross_hosts(args.peers)
         apply_ros_environment(choose_domain=cfg.graph != 'external', announce='quad-rl train')

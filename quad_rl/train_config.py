@@ -10,7 +10,7 @@ from typing import Any
 
 from quad_rl.config import (ConfigError, field, from_mapping, merge, read_yaml_mapping,
                             require, require_int)
-from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES
 from quad_rl.reward import RewardConfig
@@ -66,6 +66,10 @@ class TrainConfig:
                               'node processes the run started itself: graph processes).')
     node_wait_s: float = field(30.0, 'How long wait/restart wait for a lost node to answer '
                                'again, s; then training stops as with stop.')
+    init_from: str = field('', 'A finished run folder of quad-rl train whose final policy, '
+                           'optimizer state and normalization statistics this run starts from '
+                           'instead of fresh ones (a curriculum stage, a fine-tune): the same '
+                           'algo, normalize and observation size; empty = a fresh policy.')
     step_timeout_s: float = field(1.5, 'A step with no answer for this long, s, means a node '
                                   'went quiet if one does not answer a probe (or its process '
                                   'exited, which is seen at once); a normal step takes ~1 ms.')
@@ -94,6 +98,10 @@ class TrainConfig:
                 'node_wait_s', self.node_wait_s, 'a value >= 0')
         require(isinstance(self.step_timeout_s, (int, float)) and self.step_timeout_s > 0,
                 'step_timeout_s', self.step_timeout_s, 'a value > 0')
+        # Only its type: the run it names is checked when training starts (warm_start_source),
+        # so this run's config still loads once that folder is gone.
+        require(isinstance(self.init_from, str), 'init_from', self.init_from,
+                'a run folder or an empty string')
         require(all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
                     for s in self.eval_seeds), 'eval_seeds', self.eval_seeds,
                 'a list of integers >= 0')
@@ -113,6 +121,32 @@ class TrainConfig:
         return (from_mapping(HoverTaskConfig, self.task, 'task'),
                 from_mapping(SimConfig, self.sim, 'sim'),
                 from_mapping(RewardConfig, self.reward, 'reward'))
+
+
+def observation_size(cfg: TrainConfig) -> int:
+    task, sim, _ = cfg.configs()
+    return HoverTask(task, sim).observation_space.shape[0]
+
+
+def warm_start_source(cfg: TrainConfig) -> Path | None:
+    """The run folder ``cfg.init_from`` names, checked to fit ``cfg``, or None: a ConfigError
+    naming init_from before anything of the new run is written."""
+    if not cfg.init_from:
+        return None
+    source = Path(cfg.init_from).expanduser()
+    expected = 'a finished run folder of quad-rl train (with config.yaml and final.zip)'
+    require((source / 'final.zip').is_file() and (source / 'config.yaml').is_file(),
+            'init_from', cfg.init_from, expected)
+    other = load_train_config(source / 'config.yaml')
+    for name, have, want in (('algo', other.algo, cfg.algo),
+                             ('normalize', other.normalize, cfg.normalize),
+                             ('observation size', observation_size(other),
+                              observation_size(cfg))):
+        require(have == want, 'init_from', cfg.init_from,
+                f'a run of the same {name} as this one, {want!r} (it has {have!r})')
+    require(not cfg.normalize or (source / 'final_vecnormalize.pkl').is_file(), 'init_from',
+            cfg.init_from, f'{expected} and final_vecnormalize.pkl')
+    return source
 
 
 def require_namespaces(name: str, values: Any) -> None:

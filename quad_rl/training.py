@@ -25,7 +25,7 @@ from quad_rl.files import write_atomically
 from quad_rl.plots import plot_evaluations
 from quad_rl.processes import NodeLost
 from quad_rl.reward import weight_focus
-from quad_rl.train_config import algorithm_class, TrainConfig
+from quad_rl.train_config import TrainConfig, algorithm_class, warm_start_source
 
 # Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
 STOP = threading.Event()
@@ -263,6 +263,20 @@ def load_checkpoint(directory: Path, cfg: TrainConfig, envs: Envs):
     return model, state
 
 
+def warm_start(model, vecnorm, source: Path) -> None:
+    """Load the final policy and optimizer of the run in ``source`` into ``model``, and its
+    observation and return statistics into ``vecnorm`` (where normalizing)."""
+    try:
+        model.set_parameters(str(source / 'final.zip'), exact_match=True, device='cpu')
+    except (ValueError, RuntimeError) as exc:  # another network shape (hyperparameters)
+        reason = (str(exc).strip().splitlines() or [''])[0]
+        raise ConfigError(f'init_from={str(source)!r} is invalid: its policy does not fit '
+                          f'this run ({reason})') from None
+    if vecnorm is not None:
+        saved = pickle.loads((source / 'final_vecnormalize.pkl').read_bytes())
+        vecnorm.obs_rms, vecnorm.ret_rms = saved.obs_rms, saved.ret_rms
+
+
 def read_episode_log(path: Path) -> np.ndarray:
     """episodes.csv (or evals.csv) as a structured array, named by its columns."""
     return np.genfromtxt(path, delimiter=',', names=True, ndmin=1)
@@ -289,9 +303,11 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
     torch.set_num_threads(cfg.torch_threads)
     set_random_seed(cfg.seed)
     run_dir = run_dir or run_dir_for(cfg, out_root)
+    checkpoints = run_dir / 'checkpoints'
+    # A resumed run goes on from its own checkpoint, not from init_from again.
+    source = None if (checkpoints / 'latest.zip').exists() else warm_start_source(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(yaml.safe_dump(dataclasses.asdict(cfg)))
-    checkpoints = run_dir / 'checkpoints'
     base = vec_env_factory(cfg, run_dir / 'logs')
     monitor = VecMonitor(base)
     monitor.seed(cfg.seed)
@@ -307,6 +323,8 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
         model = algorithm_class(cfg.algo)(
             'MlpPolicy', venv, seed=cfg.seed, device='cpu', tensorboard_log=str(run_dir / 'tb'),
             verbose=0, **cfg.hyperparameters)
+        if source is not None:
+            warm_start(model, vecnorm, source)
 
     class Progress(BaseCallback):
         """tqdm bar with the live episode reward and distance; periodic checkpoints."""

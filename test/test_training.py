@@ -209,6 +209,53 @@ def test_resume_takes_the_runs_own_config_and_records_what_changed(tmp_path, cap
     assert json.loads((run / 'eval.json').read_text())['train_steps'] == 512
 
 
+def test_a_run_with_init_from_starts_from_that_runs_policy_and_statistics(tmp_path, capsys):
+    """init_from: the new run (learning rate 0, so nothing it does moves the weights) ends with
+    the other run's final policy, and its observation statistics go on from that run's; a run
+    that does not fit is one line, exit 2, and no run folder."""
+    from quad_rl.cli import main
+    from quad_rl.train_config import algorithm_class
+    recipe = dict(SHORT, graph='in-process', n_envs=1, eval_seeds=[10000],
+                  hyperparameters={'n_steps': 64, 'batch_size': 64})
+    first, second = tmp_path / 'first.yaml', tmp_path / 'second.yaml'
+    first.write_text(yaml.safe_dump(dict(recipe, total_timesteps=256)))
+    handlers = [(s, signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM)]
+    try:
+        assert main(['train', '--config', str(first), '--out', str(tmp_path / 'a')]) == 0
+        source = next((tmp_path / 'a').iterdir())
+        capsys.readouterr()
+        for change, named in (
+                ({}, None), ({'algo': 'a2c'}, "same algo as this one, 'a2c' (it has 'ppo')"),
+                ({'task': {'episode_s': 2.0, 'error_integral_clip_m_s': 1.0}},
+                 'observation size as this one, 75 (it has 72)'),
+                ({'init_from': str(tmp_path / 'none')}, 'a finished run folder')):
+            data = dict(recipe, total_timesteps=64, init_from=str(source),
+                        hyperparameters={'n_steps': 64, 'batch_size': 64, 'learning_rate': 0.0})
+            data.update(change)
+            if data.get('algo') == 'a2c':
+                data['hyperparameters'] = {}
+            second.write_text(yaml.safe_dump(data))
+            out = tmp_path / ('b' if named is None else 'refused')
+            status = main(['train', '--config', str(second), '--out', str(out)])
+            if named is None:
+                capsys.readouterr()
+            else:
+                err = capsys.readouterr().err.splitlines()
+                assert status == 2 and len(err) == 1 and 'init_from=' in err[0], err
+                assert named in err[0] and not out.exists(), err
+    finally:
+        for sig, handler in handlers:
+            signal.signal(sig, handler)
+    assert status == 2 and not (tmp_path / 'refused').exists()
+    run = next((tmp_path / 'b').iterdir())
+    weights = [algorithm_class('ppo').load(str(r / 'final.zip'), device='cpu').policy.state_dict()
+               for r in (source, run)]
+    assert same(weights[0], weights[1])
+    counts = [pickle.loads((r / 'final_vecnormalize.pkl').read_bytes()).obs_rms.count
+              for r in (source, run)]
+    assert counts[1] > counts[0] + 60  # the 64 steps of the second run on top
+
+
 @pytest.mark.slow
 def test_ppo_in_process_learns_to_beat_the_hover_rpm_in_25k_steps(tmp_path):
     # The shipped recipe (config/train_hover.yaml) with updates 8x as frequent, smaller and
