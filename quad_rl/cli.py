@@ -99,7 +99,7 @@ def train_config(args):
     namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
         if args.namespaces else {'n_envs': args.n_envs}
     overrides = {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
-                 'total_timesteps': args.steps, **namespaces}
+                 'total_timesteps': args.steps, 'init_from': args.init_from, **namespaces}
     if args.resume:
         if args.config:
             raise ConfigError(f'--config {args.config} cannot be given with --resume: a '
@@ -309,6 +309,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a run folder to continue from its latest checkpoint, with the run's "
                     'own config.yaml; --steps, --graph and --namespaces may change it '
                     '(recorded in RUN/resumes.yaml), any other flag that differs is refused')
+    tr.add_argument('--init-from', metavar='RUN',
+                    help="a finished run whose final policy, optimizer and normalization this "
+                    "new run starts from, e.g. a curriculum's previous stage (default: the "
+                    "config's init_from, empty: a fresh policy)")
     tr.add_argument('--no-record', action='store_true',
                     help='do not record the graph\'s topics to a bag (default: record)')
     tr.add_argument('--namespaces', nargs='+', metavar='NS',

@@ -234,9 +234,11 @@ def test_a_run_with_init_from_starts_from_that_runs_policy_and_statistics(tmp_pa
             data.update(change)
             if data.get('algo') == 'a2c':
                 data['hyperparameters'] = {}
+            # The run that works is given its source by the flag, the others by the YAML.
+            flag = ['--init-from', data.pop('init_from')] if named is None else []
             second.write_text(yaml.safe_dump(data))
             out = tmp_path / ('b' if named is None else 'refused')
-            status = main(['train', '--config', str(second), '--out', str(out)])
+            status = main(['train', '--config', str(second), '--out', str(out), *flag])
             if named is None:
                 capsys.readouterr()
             else:
