@@ -1,16 +1,17 @@
-# quad-rl train --config config/train_robust.yaml : the shipped hover recipe trained under
-# Gaussian force noise (the disturbance node's gaussian model, sigma 0.03 N on each axis, as
-# the paper trains), with the integral of the position error in the observation
-# (task.error_integral_clip_m_s 1.0 m s: what the cascaded PID integrates), for 600 000
-# steps without the early stop (its evaluations fly under the same noise). Everything else is
-# config/train_hover.yaml's. Why these and not the others tried (stronger noise, domain
-# randomization of mass and rotor constants, fewer or more steps), and its robustness table
-# against the clean recipe and the PID: README, Robustness (quad-rl robustness).
+# quad-rl train --config config/train_robust.yaml : the first stage of the robust recipe (the
+# next two: config/train_robust_randomized.yaml, each with --init-from the one before). The
+# shipped hover recipe trained under Gaussian force noise (the disturbance node's gaussian
+# model, sigma 0.03 N on each axis, as the paper trains), with the integral of the position
+# error in the observation (task.error_integral_clip_m_s 1.0 m s: what the cascaded PID
+# integrates), for 300 000 steps without the early stop (its evaluations fly under the same
+# noise). Everything else is config/train_hover.yaml's. Why these and not the others tried
+# (stronger noise, randomization from the start, other step counts), and the robustness
+# table against the clean recipe and the PID: README, Robustness (quad-rl robustness).
 algo: ppo
 seed: 0
 # All of these steps: the evaluations (every 25 000 steps, in process on the 20 held-out
 # starts, under the training noise) are logged, never a reason to stop.
-total_timesteps: 600000
+total_timesteps: 300000
 eval_every_steps: 25000
 stop_distance_m: 0.0
 graph: composed

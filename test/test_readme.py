@@ -55,6 +55,14 @@ COMMANDS = {
     'ros2 run quad_rl controller --ros-args -p policy_onnx:=RUN/policy.onnx': not_cheap(
         'needs an exported policy; test_export.py flies one'),
     'ROS_DOMAIN_ID=7 quad-rl train --n-envs 2 ...': not_cheap(TRAINS),
+    'quad-rl train --config config/train_robust.yaml --out runs/robust1': not_cheap(
+        TRAINS + ': the robust recipe, 300 000 steps'),
+    'quad-rl train --config config/train_robust_randomized.yaml --init-from '
+    'runs/robust1/RUN --out runs/robust2': not_cheap(
+        TRAINS + ' from RUN; test_training.py starts a run from another'),
+    'quad-rl train --config config/train_robust_randomized.yaml --init-from '
+    'runs/robust2/RUN --out runs/robust3': not_cheap(
+        TRAINS + ' from RUN; test_training.py starts a run from another'),
     'quad-rl view --domain 7 --namespaces /quad_0 /quad_1 [--port 8765] [--rate-hz 30]':
         not_cheap('joins domain 7 and binds port 8765, both shared on this host; '
                   'test_viewer.py runs the viewer on a free port'),

@@ -279,9 +279,12 @@ def test_ppo_in_process_learns_to_beat_the_hover_rpm_in_25k_steps(tmp_path):
     assert trained['mean_distance_last_5s_m'] < 0.5 * hover['mean_distance_last_5s_m']
 
 
-def test_the_shipped_config_loads_and_bad_values_are_one_line_errors(tmp_path):
-    cfg = load_train_config(share_dir() / 'config' / 'train_hover.yaml')
-    assert cfg.algo in ('ppo', 'sac', 'a2c')
+def test_the_shipped_configs_load_and_bad_values_are_one_line_errors(tmp_path):
+    recipes = sorted((share_dir() / 'config').glob('train_*.yaml'))
+    assert [p.stem for p in recipes] == ['train_a2c', 'train_hover', 'train_robust',
+                                         'train_robust_randomized', 'train_sac']
+    for path in recipes:
+        assert load_train_config(path).algo in ('ppo', 'sac', 'a2c')
     bad = tmp_path / 'bad.yaml'
     for text, name in (('algo: dqn', 'algo'), ('total_timesteps: -5', 'total_timesteps'),
                        ('task: {episode_s: 0}', 'episode_s'), ('lr: 1', 'lr')):
