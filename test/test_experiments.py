@@ -18,7 +18,7 @@ from scipy import stats
 from quad_rl.config import ConfigError, merge
 from quad_rl.experiments.cli import main as experiment_main
 from quad_rl.experiments.plan import load_experiment, plan, select
-from quad_rl.experiments.results import contrasts, verdict
+from quad_rl.experiments.results import contrasts, verdict, write_results
 from quad_rl.stats import holm, mean_ci, wilson
 from quad_rl.training import EpisodeLog, read_episode_log
 from waits import wait_for
@@ -165,14 +165,19 @@ def test_only_runs_some_variants_and_their_contrasts_are_the_ones_tested(tmp_pat
     assert select(exp, runs, []) == runs
     for run in chosen:  # what a study run with that --only leaves
         run.directory.mkdir(parents=True)
-        summary = {'mean_distance_last_5s_m': 0.1 * run.variant_name.endswith('env')
-                   + 0.01 * run.seed, 'crashes': 0, 'crash_rate': 0.0,
-                   'mean_rotor_rpm': 14000.0}
+        distance = 0.1 * run.variant_name.endswith('env') + 0.01 * run.seed
+        summary = {'mean_distance_last_5s_m': distance, 'crashes': 0, 'crash_rate': 0.0,
+                   'mean_distance_last_5s_m_uncrashed': distance, 'mean_rotor_rpm': 14000.0}
         (run.directory / 'result.json').write_text(json.dumps({'conditions': {'none': summary}}))
+        np.savez(run.directory / 'eval_none.npz', distance_m=np.full((1, 150), distance))
     rows = {r['contrast']: r for r in contrasts(exp, runs, {})}
     assert rows['mean_closer']['verdict'] == 'holds' and (
         rows['mean_closer']['p_holm'] == pytest.approx(rows['mean_closer']['p']))  # one test
     assert rows['soft_closer']['n_a'] == 0 and rows['soft_closer']['verdict'] == 'not run'
+    write_results(exp, 'reduced', runs, {run.directory: np.zeros(0) for run in runs}, tmp_path)
+    text = (tmp_path / 'results.md').read_text()
+    assert "Holm-adjusted over the 1 of the study's 2 contrasts that have a p" in text
+    assert '| 0/3 |' in text and '| 3/3 |' in text  # each variant's seeds, finished or not
     for bad, message in (('lr=0.1', "--only='lr=0.1' is invalid: expected AXIS=LEVEL[,LEVEL"
                                     "...] with an axis of clip, reward"),
                          ('reward=pid', "--only reward='pid' is invalid: expected one of env, "

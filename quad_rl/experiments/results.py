@@ -183,12 +183,12 @@ def write_results(exp: ExperimentConfig, budget_name: str, runs: list[Run],
                _fmt(row['train_episode_steps'], row['train_episode_steps_ci95'], 0)]) + ' |')
     if tested:
         lines += ['', '## Contrasts', '',
-                  f'Welch t-test over seeds per contrast, p Holm-adjusted over the study\'s '
-                  f'{len(tested)} contrasts at α = {ALPHA:g}: **holds** when the adjusted p is '
+                  f'Welch t-test over seeds per contrast, p Holm-adjusted over the '
+                  f'{sum(np.isfinite(r["p"]) for r in tested)} of the study\'s {len(tested)} '
+                  f'contrasts that have a p at α = {ALPHA:g}: **holds** when the adjusted p is '
                   'under α in the claimed direction, **contradicted** when under α the other '
-                  'way, **not shown** otherwise (and with fewer than two seeds a side), '
-                  '**not run** while a side has no finished seed (it does not count in '
-                  'the correction).', '',
+                  'way, **not shown** otherwise (and with fewer than two seeds a side, no p), '
+                  '**not run** while a side has no finished seed.', '',
                   '| contrast | a | b | condition | metric | claim | a (n) | b (n) | p | '
                   'p (Holm) | verdict |', '|' + '---|' * 11]
         for r in tested:
