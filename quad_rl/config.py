@@ -23,6 +23,12 @@ class ConfigError(ValueError):
     expected range."""
 
 
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message ('' when it has none), for a one-line error
+    that wraps an error of a library."""
+    return (str(exc).strip().splitlines() or [''])[0]
+
+
 def field(default: Any, doc: str, low: float | None = None, high: float | None = None,
           **kwargs: Any) -> Any:
     """A dataclass field with a description and, for a number, the inclusive range its

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from quad_rl.config import ConfigError
+from quad_rl.config import ConfigError, first_line
 from quad_rl.evaluation import (SERIES, deterministic_act, evaluate, fly_and_score,
                                 in_process_env, plot_evaluation)
 from quad_rl.files import write_atomically
@@ -269,9 +269,8 @@ def warm_start(model, vecnorm, source: Path) -> None:
     try:
         model.set_parameters(str(source / 'final.zip'), exact_match=True, device='cpu')
     except (ValueError, RuntimeError) as exc:  # another network shape (hyperparameters)
-        reason = (str(exc).strip().splitlines() or [''])[0]
         raise ConfigError(f'init_from={str(source)!r} is invalid: its policy does not fit '
-                          f'this run ({reason})') from None
+                          f'this run ({first_line(exc)})') from None
     if vecnorm is not None:
         saved = pickle.loads((source / 'final_vecnormalize.pkl').read_bytes())
         vecnorm.obs_rms, vecnorm.ret_rms = saved.obs_rms, saved.ret_rms

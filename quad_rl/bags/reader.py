@@ -10,10 +10,11 @@ from typing import Iterable
 from quad_rl.bags.index import EPISODES_KEY, MISSED_KEY, EpisodeIndex
 from quad_rl.bags.repair import reindex
 from quad_rl.bags.topics import BagError, split_topic, typestore
+from quad_rl.config import first_line
 
 
 def _first_line(exc: Exception) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return first_line(exc) or type(exc).__name__
 
 
 class Bag:

@@ -49,7 +49,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from quad_rl.config import ConfigError, field, require
+from quad_rl.config import ConfigError, field, first_line, require
 from quad_rl.files import write_atomically
 from quad_rl.reward import MultiPidReward, RewardConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
@@ -149,9 +149,8 @@ class RewardNode(Node):
         except ConfigError as exc:
             raise ConfigError(f'weights_path={str(path)!r} is invalid: {exc}') from None
         except Exception as exc:  # torch.load and load_state_dict raise many kinds
-            reason = (str(exc).strip().splitlines() or [''])[0]
             raise ConfigError(f'weights_path={str(path)!r} is invalid: cannot load it '
-                              f'({type(exc).__name__}: {reason})') from None
+                              f'({type(exc).__name__}: {first_line(exc)})') from None
         learner = self.reward.learner
         self.get_logger().info(f'loaded learned attention from {path} ({learner.updates} '
                                f'updates, {learner.samples} samples)')
