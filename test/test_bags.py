@@ -319,27 +319,31 @@ def test_the_replay_answers_its_parameter_services_while_it_replays(
     from rclpy.node import Node
     from rclpy.parameter import parameter_value_to_python
     bag = flight_bag(tmp_path / 'bag', with_reward=False, states=60)  # 2 s of bag time
+    # At a tenth of real time the replay lasts 20 s, longer than discovery takes under load;
+    # it is interrupted once it has answered.
     proc = subprocess.Popen([str(node_executable('replay')), str(bag), '--wait-s', '0',
-                             '--ros-args', '-p', 'use_sim_time:=true'], env=ros_env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                             '--rate', '0.1', '--ros-args', '-p', 'use_sim_time:=true'],
+                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
     node = Node('asker', context=rclpy_context)
     try:
         client = node.create_client(GetParameters, '/replay/get_parameters')
-        wait_for(lambda: client.service_is_ready() or proc.poll() is not None, 20,
+        wait_for(lambda: client.service_is_ready() or proc.poll() is not None, 15,
                  'the replay offers its parameter services')
         future = client.call_async(GetParameters.Request(names=['use_sim_time']))
         executor = SingleThreadedExecutor(context=rclpy_context)
         executor.add_node(node)
-        executor.spin_until_future_complete(future, timeout_sec=5.0)
+        executor.spin_until_future_complete(future, timeout_sec=4.0)
         executor.shutdown()
         assert proc.poll() is None, 'the replay ended before it was asked'
         assert future.done(), 'no answer during the replay'
         assert parameter_value_to_python(future.result().values[0]) is True
     finally:
         node.destroy_node()
+        proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    assert 'replayed 120 messages' in err
+    assert proc.returncode == 130, err
+    assert 'Traceback' not in err, err
 
 
 @pytest.mark.slow
