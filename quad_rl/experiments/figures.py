@@ -89,7 +89,7 @@ def plot_training(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.nd
             axes[r, c].set_xlabel('training steps')
         axes[r, 0].set_yscale('log')
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f'{exp.title or exp.name}: training (mean, 95 % CI over seeds)', fontsize=10)
+    fig.suptitle(f'{exp.title or exp.name}\ntraining (mean, 95 % CI over seeds)', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, format='png'))
     plt.close(fig)
 
@@ -134,6 +134,7 @@ def plot_evaluations(exp: ExperimentConfig, runs: list[Run], path: Path) -> None
                 ax.set_title(f'{title + ": " if title else ""}{condition}', fontsize=9)
             panel(r, c, 0).set_ylim(bottom=0.0)
     panel(0, 0, 0).legend(fontsize=7)
-    fig.suptitle(f'{exp.title or exp.name}: evaluation (mean, 95 % CI over seeds)', fontsize=10)
+    # Two lines: a study's title alone can be wider than a two-panel figure.
+    fig.suptitle(f'{exp.title or exp.name}\nevaluation (mean, 95 % CI over seeds)', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, format='png'))
     plt.close(fig)
