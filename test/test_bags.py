@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -344,6 +345,30 @@ def test_the_replay_answers_its_parameter_services_while_it_replays(
         _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     assert 'Traceback' not in err, err
+
+
+@pytest.mark.parametrize('after_s', [0.0, 0.05, 0.2])
+def test_an_interrupted_replay_ends_quietly_at_any_moment_of_its_start(
+        rclpy_context, ros_env, tmp_path, after_s):
+    # rclpy's SIGINT handler shuts the context down at once: the replay, interrupted while it
+    # makes its publishers or spins, must still end 130 with no traceback from either thread.
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.node import Node
+    bag = flight_bag(tmp_path / 'bag', with_reward=False, states=60)
+    proc = subprocess.Popen([str(node_executable('replay')), str(bag), '--wait-s', '0',
+                             '--rate', '0.1'], env=ros_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    node = Node('asker', context=rclpy_context)
+    try:
+        client = node.create_client(GetParameters, '/replay/get_parameters')
+        wait_for(lambda: client.service_is_ready() or proc.poll() is not None, 15,
+                 'the replay offers its parameter services')
+        time.sleep(after_s)
+    finally:
+        node.destroy_node()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and 'Traceback' not in err, err
 
 
 @pytest.mark.slow

@@ -8,7 +8,6 @@ import time
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from quad_rl.config import ConfigError
 from quad_rl.ros.params import warn_unmatched_sections
@@ -76,13 +75,21 @@ def run_node(factory, args=None, serve=None) -> int:
     except ConfigError as exc:
         rclpy.logging.get_logger('quad_rl').error(str(exc))
         status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+    except (KeyboardInterrupt, Exception) as exc:
+        if not interrupted(exc):
+            raise
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` means Ctrl-C (or SIGTERM): rclpy's signal handler shuts the context
+    down at once, so a call into rcl under way then fails (RCLError: context is invalid, or
+    ExternalShutdownException) before Python raises KeyboardInterrupt."""
+    return isinstance(exc, KeyboardInterrupt) or not rclpy.ok()
 
 
 def wait_for_known_subscribers(node, publishers, timeout_s: float = 2.0,

@@ -133,13 +133,21 @@ def main(argv=None, prog: str = 'replay') -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
+
+    from quad_rl.ros.runtime import interrupted
     rclpy.init(args=argv)
     node = Node('replay')
     # Spun beside the replay, so that its parameter services (ros2 param get /replay ...)
     # answer while it publishes.
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+
+    def spin():
+        try:
+            executor.spin()
+        except ExternalShutdownException:  # Ctrl-C: the main thread says so
+            pass
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     status = 0
     try:
@@ -147,7 +155,9 @@ def main(argv=None, prog: str = 'replay') -> int:
     except (BagError, ConfigError) as exc:
         node.get_logger().error(str(exc))
         status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, Exception) as exc:
+        if not interrupted(exc):
+            raise
         status = 130
     finally:
         executor.shutdown()
