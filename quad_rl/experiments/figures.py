@@ -50,6 +50,19 @@ def _band(ax, x, per_seed: np.ndarray, label: str, color) -> None:
     ax.fill_between(x, mean - half, mean + half, color=color, alpha=0.2, lw=0)
 
 
+def _finish_panels(axes) -> None:
+    """The legend on the first panel with lines (with --only, the first may have none) and
+    'no finished run' on each panel without."""
+    legend = False
+    for ax in axes:
+        if not ax.get_legend_handles_labels()[0]:
+            ax.text(0.5, 0.5, 'no finished run', ha='center', va='center',
+                    transform=ax.transAxes, fontsize=9, color='0.4')
+        elif not legend:
+            ax.legend(fontsize=7)
+            legend = True
+
+
 def _figure(rows: int, cols: int):
     import matplotlib
     matplotlib.use('Agg')
@@ -88,7 +101,7 @@ def plot_training(exp: ExperimentConfig, runs: list[Run], logs: dict[Path, np.nd
             axes[r, c].set_title(title, fontsize=9)
             axes[r, c].set_xlabel('training steps')
         axes[r, 0].set_yscale('log')
-    axes[0, 0].legend(fontsize=7)
+    _finish_panels(axes.flat)
     fig.suptitle(f'{exp.title or exp.name}\ntraining (mean, 95 % CI over seeds)', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, format='png'))
     plt.close(fig)
@@ -133,7 +146,7 @@ def plot_evaluations(exp: ExperimentConfig, runs: list[Run], path: Path) -> None
                 ax.set_xlabel('time [s]')
                 ax.set_title(f'{title + ": " if title else ""}{condition}', fontsize=9)
             panel(r, c, 0).set_ylim(bottom=0.0)
-    panel(0, 0, 0).legend(fontsize=7)
+    _finish_panels(grid.flat)
     # Two lines: a study's title alone can be wider than a two-panel figure.
     fig.suptitle(f'{exp.title or exp.name}\nevaluation (mean, 95 % CI over seeds)', fontsize=10)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, format='png'))
