@@ -76,7 +76,8 @@ def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_nam
         time.sleep(0.5)  # the viewer's subscriptions match the simulator's publishers
         # Composed, so that the test's observer keeps up with the loop however busy the
         # machine; the simulator starts once it, the controller and the viewer listen.
-        traj, _ = fly_over_topics({'odom_subscribers': 3}, {'episode_steps': 240},
+        # 2400 steps: a quiet machine flies them in about a second, enough for 30 Hz samples.
+        traj, _ = fly_over_topics({'odom_subscribers': 3}, {'episode_steps': 2400},
                                   composed=True, namespace=ros_namespace)
         time.sleep(1.0)
         client.close()
