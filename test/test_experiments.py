@@ -28,7 +28,7 @@ CONFIGS = sorted(p.stem for p in (Path(__file__).parent.parent / 'config' / 'exp
 
 
 def test_the_shipped_studies_are_the_papers_and_the_primary_contrasts():
-    assert CONFIGS == ['attention_primary', 'fig13_wind', 'fig4_single_pid',
+    assert CONFIGS == ['attention_k', 'attention_primary', 'fig13_wind', 'fig4_single_pid',
                        'fig5_6_learning_rates', 'fig7_12_disturbances']
 
 
@@ -38,6 +38,7 @@ def test_the_shipped_studies_are_the_papers_and_the_primary_contrasts():
     ('fig7_12_disturbances', 3 * 4 * 5, {'a2c', 'sac', 'ppo'}),
     ('fig13_wind', 3 * 2 * 5, {'a2c', 'sac', 'ppo'}),
     ('attention_primary', 5 * 2 * 10, {'ppo'}),
+    ('attention_k', 3 * 10, {'ppo'}),
 ])
 def test_each_grid_is_variants_times_seeds_with_its_overrides(name, runs, algos, tmp_path):
     exp = load_experiment(name)
@@ -51,9 +52,9 @@ def test_each_grid_is_variants_times_seeds_with_its_overrides(name, runs, algos,
     # attention_seed: run gives each run the attention initialisation of its seed
     assert all(run.cfg.reward.get('seed', 0) == (run.seed if exp.attention_seed == 'run' else 0)
                for run in grid)
-    for run in grid:  # each level's overrides reached the run's config
-        for level in run.variant:
-            for key, value in level.train.items():
+    for run in grid:  # the study's and each level's overrides reached the run's config
+        for overrides in [exp.train] + [level.train for level in run.variant]:
+            for key, value in overrides.items():
                 have = getattr(run.cfg, key)
                 assert (have == value if not isinstance(value, dict)
                         else {k: have[k] for k in value} == value), (run.directory, key)
