@@ -3,9 +3,13 @@
 # attention (the plain mean of the five PID evaluators), the attention reward trained with no
 # disturbance, and the original algorithm (reward D, Gaussian noise); every trained policy is
 # then evaluated under sine, square, random step and Gaussian noise (config/disturbance.yaml
-# parameters). The paper trains 1 M steps (budget paper).
+# parameters). The paper trains 1 M steps (budget paper). Q is clipped at 0 for every
+# variant (as printed, where every Q is negative ending the episode pays: the termination
+# confound), and each run's attention is seeded by its own seed.
 name: fig7_12_disturbances
 title: 'Figs. 7-12: A2C, SAC, PPO ablations under four disturbances'
+train: {reward: {q_min: 0.0}}
+attention_seed: run
 figure_by: algo
 axes:
   algo:
@@ -61,4 +65,7 @@ budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 30000, seeds: 5, eval_episodes: 10}
   paper: {steps: 1000000, seeds: 5, eval_episodes: 20}
+  # Where the shipped PPO recipe has converged, in process (bit-identical to the graph, and
+  # fastest); run for PPO with --only algo=ppo (A2C's and SAC's recipes are not tuned).
+  converged: {steps: 250000, seeds: 10, eval_episodes: 20, train: {graph: in-process}}
 default_budget: reduced
