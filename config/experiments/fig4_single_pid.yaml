@@ -1,10 +1,14 @@
 # quad-rl experiment fig4_single_pid : the paper's Fig. 4 (§6.1). PPO trained with the
 # multi-PID self-attention reward against PPO trained with each of its five PID evaluators
 # alone (gains in config/reward.yaml, same order of magnitude), evaluated on the same
-# environment metric with no disturbance.
+# environment metric with no disturbance. Q is clipped at 0 for every variant (as printed,
+# where every Q is negative ending the episode pays: the termination confound), and each
+# run's attention is seeded by its own seed.
 name: fig4_single_pid
 title: 'Fig. 4: attention reward vs each single PID evaluator (PPO)'
 base: train_hover.yaml
+train: {reward: {q_min: 0.0}}
+attention_seed: run
 axes:
   reward:
     - {name: attention, label: attention (frozen), train: {reward: {mode: frozen}}}
@@ -26,5 +30,8 @@ contrasts:
 budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 50000, seeds: 5, eval_episodes: 10}
-  paper: {steps: 100000, seeds: 5, eval_episodes: 20}
+  # The paper's budget and where the shipped recipe has converged, 10 seeds each, in process
+  # (bit-identical to the graph for a seed, and fastest).
+  paper: {steps: 100000, seeds: 10, eval_episodes: 20, train: {graph: in-process}}
+  converged: {steps: 250000, seeds: 10, eval_episodes: 20, train: {graph: in-process}}
 default_budget: reduced
