@@ -28,8 +28,8 @@ CONFIGS = sorted(p.stem for p in (Path(__file__).parent.parent / 'config' / 'exp
 
 
 def test_the_shipped_studies_are_the_papers_and_the_primary_contrasts():
-    assert CONFIGS == ['attention_k', 'attention_primary', 'fig13_wind', 'fig4_single_pid',
-                       'fig5_6_learning_rates', 'fig7_12_disturbances']
+    assert CONFIGS == ['attention_k', 'attention_primary', 'attention_recipe', 'fig13_wind',
+                       'fig4_single_pid', 'fig5_6_learning_rates', 'fig7_12_disturbances']
 
 
 @pytest.mark.parametrize('name, runs, algos', [
@@ -39,6 +39,7 @@ def test_the_shipped_studies_are_the_papers_and_the_primary_contrasts():
     ('fig13_wind', 3 * 2 * 5, {'a2c', 'sac', 'ppo'}),
     ('attention_primary', 5 * 2 * 10, {'ppo'}),
     ('attention_k', 3 * 10, {'ppo'}),
+    ('attention_recipe', 3 * 10, {'ppo'}),
 ])
 def test_each_grid_is_variants_times_seeds_with_its_overrides(name, runs, algos, tmp_path):
     exp = load_experiment(name)
