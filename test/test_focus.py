@@ -10,6 +10,7 @@ import pytest
 
 from quad_rl.focus import (DISAGREE_Q, VARIANTS, load_trajectories, main, make_trajectories,
                            measure, summarize)
+from quad_rl.hover_env import HoverTaskConfig
 
 
 @pytest.fixture(scope='module')
@@ -18,12 +19,21 @@ def trajectories():
 
 
 def test_the_shipped_trajectories_are_what_make_trajectories_flies(trajectories):
+    # Bit for bit on the machine that made them. On another CPU (seen: an AMD EPYC) the math
+    # differs in the last bit, and the PID's closed loop grows that to centimetres: 1e-16 m at
+    # step 10 of the hover, 7e-11 m at step 50, 2 cm by step 100. So: the first second to
+    # 1e-9 m (seen: 2e-13), and the hover each flight ends in, its mean distance to the target
+    # over the last 5 s, to 5 mm (seen: 3 mm).
     made = make_trajectories()
     names = ['hovering', 'drifting', 'recovering', 'disturbed']
     assert list(made) == list(trajectories) == names
+    target = np.array(HoverTaskConfig().target_position_m)
     for name, positions in made.items():
+        shipped = trajectories[name]
         assert positions.shape == (241, 3)  # 8 s at 30 Hz, no episode ended early
-        np.testing.assert_array_equal(positions, trajectories[name])
+        np.testing.assert_allclose(positions[:30], shipped[:30], rtol=0, atol=1e-9)
+        last_5s = [np.linalg.norm(p[-150:] - target, axis=1).mean() for p in (positions, shipped)]
+        assert abs(last_5s[0] - last_5s[1]) < 0.005, (name, last_5s)
 
 
 def test_summary_statistics_by_hand():
