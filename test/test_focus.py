@@ -8,9 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from quad_rl.evaluation import LAST_S
 from quad_rl.focus import (DISAGREE_Q, VARIANTS, load_trajectories, main, make_trajectories,
                            measure, summarize)
 from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.physics import SimConfig
 
 
 @pytest.fixture(scope='module')
@@ -28,11 +30,12 @@ def test_the_shipped_trajectories_are_what_make_trajectories_flies(trajectories)
     names = ['hovering', 'drifting', 'recovering', 'disturbed']
     assert list(made) == list(trajectories) == names
     target = np.array(HoverTaskConfig().target_position_m)
+    tail = int(round(LAST_S * SimConfig().ctrl_freq_hz))  # the evaluation's last 5 s
     for name, positions in made.items():
         shipped = trajectories[name]
         assert positions.shape == (241, 3)  # 8 s at 30 Hz, no episode ended early
         np.testing.assert_allclose(positions[:30], shipped[:30], rtol=0, atol=1e-9)
-        last_5s = [np.linalg.norm(p[-150:] - target, axis=1).mean() for p in (positions, shipped)]
+        last_5s = [np.linalg.norm(p[-tail:] - target, axis=1).mean() for p in (positions, shipped)]
         assert abs(last_5s[0] - last_5s[1]) < 0.005, (name, last_5s)
 
 
