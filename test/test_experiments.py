@@ -16,6 +16,7 @@ import yaml
 from scipy import stats
 
 from quad_rl.config import ConfigError, merge
+from quad_rl.experiments import runner
 from quad_rl.experiments.cli import main as experiment_main
 from quad_rl.experiments.plan import load_experiment, plan, select
 from quad_rl.experiments.results import contrasts, verdict, write_results
@@ -189,6 +190,33 @@ def test_only_runs_some_variants_and_their_contrasts_are_the_ones_tested(tmp_pat
     experiment_main([str(tmp_path / 'exp.yaml'), '--only', 'reward=soft', '--dry-run',
                      '--out', str(tmp_path / 'out')])
     assert capsys.readouterr().out.count('todo') == 6  # soft's 3 seeds under both clips
+
+
+def test_a_study_runs_seed_by_seed_so_a_stopped_one_has_every_variant(
+        tmp_path, capsys, monkeypatch):
+    """Runs start seed by seed: every variant's seed 0, then every variant's seed 1, so a
+    study stopped after its first third has a seed of each reward rather than all of the
+    first reward's. --dry-run lists them in that order."""
+    seed_major = [(reward, f'seed_{seed}') for seed in range(2)
+                  for reward in ('original', 'mean', 'focused')]
+    out = tmp_path / 'out'
+    assert experiment_main(['attention_recipe', '--budget', 'tiny', '--dry-run',
+                            '--out', str(out)]) == 0
+    listed = [Path(line.split()[1]) for line in capsys.readouterr().out.splitlines()
+              if line.startswith('todo')]
+    assert [(d.parent.name, d.name) for d in listed] == seed_major
+
+    started = []
+
+    class Recording(runner.LocalPool):
+        def run(self, pending, evaluations, report, stopping):
+            started.extend((run.directory.parent.name, run.directory.name) for run in pending)
+            return []
+    monkeypatch.setattr(runner, 'LocalPool', Recording)
+    exp = load_experiment(Path(__file__).parent.parent / 'config' / 'experiments'
+                          / 'attention_recipe.yaml')
+    assert runner.run_experiment(exp, 'tiny', out, 1, progress=False) == 0
+    assert started == seed_major
 
 
 def test_training_metrics_separate_short_episodes_from_time_spent_far(tmp_path):

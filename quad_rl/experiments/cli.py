@@ -37,11 +37,12 @@ def main(argv=None, vec_env_factory=None) -> int:
                         'as the whole grid; the results still cover the whole grid and say '
                         'which runs finished')
     parser.add_argument('--dry-run', action='store_true',
-                        help='list the runs and what is left, run nothing')
+                        help='list the runs in the order they run, and what is left; run nothing')
     parser.add_argument('--job', help=argparse.SUPPRESS)  # one run, in a child process
     args = parser.parse_args(argv)
     # Only now: the grid's modules import torch and the simulator (--help must not wait).
-    from quad_rl.experiments.plan import load_experiment, plan, select, shipped_names
+    from quad_rl.experiments.plan import (in_run_order, load_experiment, plan, select,
+                                          shipped_names)
     from quad_rl.experiments.runner import RUN_DOMAINS, run_experiment, run_job
     if args.job:
         return run_job(Path(args.job), vec_env_factory)
@@ -55,7 +56,7 @@ def main(argv=None, vec_env_factory=None) -> int:
         exp = load_experiment(args.config)
         budget = args.budget or exp.default_budget
         if args.dry_run:
-            runs = select(exp, plan(exp, budget, Path(args.out)), args.only)
+            runs = in_run_order(select(exp, plan(exp, budget, Path(args.out)), args.only))
             for run in runs:
                 print(f'{"done" if run.done() else "todo"}  {run.directory}')
             b = exp.budgets[budget]

@@ -191,6 +191,13 @@ def select(exp: ExperimentConfig, runs: list[Run], only: list[str]) -> list[Run]
             if all(run.variant[index[axis]].name in names for axis, names in chosen.items())]
 
 
+def in_run_order(runs: list[Run]) -> list[Run]:
+    """The runs in the order a study runs them: seed by seed (every variant's first seed,
+    then every variant's second, ...), grid order within a seed, so that a study stopped
+    part-way has about as many finished seeds of each variant and its contrasts a p early."""
+    return sorted(runs, key=lambda run: run.seed)
+
+
 def experiment_dir(exp: ExperimentConfig, budget: str, out: Path) -> Path:
     return out / exp.name / budget
 

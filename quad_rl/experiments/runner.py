@@ -21,7 +21,8 @@ from quad_rl.evaluation import SERIES
 from quad_rl.experiments.figures import write_figures
 from quad_rl.experiments.jobs import (RUN_DOMAINS, Pool, as_mapping, start_job,
                                       take_run_domain, write_job)
-from quad_rl.experiments.plan import ExperimentConfig, Run, experiment_dir, plan, select
+from quad_rl.experiments.plan import (ExperimentConfig, Run, experiment_dir, in_run_order,
+                                      plan, select)
 from quad_rl.experiments.results import episode_logs, write_results
 from quad_rl.files import write_atomically
 from quad_rl.train_config import TrainConfig
@@ -104,7 +105,7 @@ def run_experiment(exp: ExperimentConfig, budget_name: str, out: Path, jobs: int
                                                 run.cfg):
             raise ConfigError(f'{stored} holds another config than {exp.name} asks for now: '
                               'delete that run folder or use another --out')
-    pending = [run for run in select(exp, runs, only or []) if not run.done()]
+    pending = [run for run in in_run_order(select(exp, runs, only or [])) if not run.done()]
     if backend == 'ray':
         from quad_rl.experiments.ray_backend import RayPool
         pool = RayPool(address, jobs)
