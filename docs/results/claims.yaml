@@ -43,6 +43,11 @@
     - {budget: '250 k, Gaussian', study: fig7_12_disturbances_converged, contrast: ppo_gaussian}
 - claim: the attention reward (the paper's, Q tokens) hovers closer than each single PID evaluator (Fig. 4; Q clipped at 0)
   rows:
+    - {budget: '100 k, 10 seeds, PID 0 balanced', study: fig4_single_pid_paper, contrast: attention_vs_pid0}
+    - {budget: '100 k, PID 1 stiff', study: fig4_single_pid_paper, contrast: attention_vs_pid1}
+    - {budget: '100 k, PID 2 offset-averse', study: fig4_single_pid_paper, contrast: attention_vs_pid2}
+    - {budget: '100 k, PID 3 damping', study: fig4_single_pid_paper, contrast: attention_vs_pid3}
+    - {budget: '100 k, PID 4 lenient', study: fig4_single_pid_paper, contrast: attention_vs_pid4}
     - {budget: '250 k, 10 seeds, PID 0 balanced', study: fig4_single_pid_converged, contrast: attention_vs_pid0}
     - {budget: '250 k, PID 1 stiff', study: fig4_single_pid_converged, contrast: attention_vs_pid1}
     - {budget: '250 k, PID 2 offset-averse', study: fig4_single_pid_converged, contrast: attention_vs_pid2}
@@ -51,10 +56,12 @@
 - claim: attention "exhibits greater stability" than a single evaluator (Fig. 4)
   rows:
     - {budget: 'earlier, 50 k', verdict: 'mixed (spread narrower than three of five; mean not shown)'}
+    - {budget: '100 k (no declared contrast)', verdict: 'not shown (interval ± 13 mm: narrower than one of five, wider than four)'}
     - {budget: '250 k (no declared contrast)', verdict: 'mixed (interval ± 6 mm: narrower than two of five, wider than three)'}
 - claim: attention "never did worse than the original or a single evaluator"
   rows:
     - {budget: 'earlier, 50 k', verdict: '**contradicted** (Fig. 4: PID 2, PID 3; Fig. 13 crash rates)'}
+    - {budget: 100 k, verdict: 'not contradicted (Fig. 4: no evaluator shown closer, Holm p ≥ 0.23)'}
     - {budget: 250 k, verdict: '**contradicted** (Fig. 4: PID 1, the row above)'}
 - claim: attention keeps the training reward from declining (Figs. 5–6)
   rows:
