@@ -9,16 +9,19 @@
     - {budget: '100 k, 10 seeds', study: attention_primary_paper, contrast: mean_vs_original_clipped}
     - {budget: '250 k, 10 seeds', study: attention_primary_converged, contrast: mean_vs_original_clipped}
     - {budget: '100 k, D = 2 − e (k = 1)', study: attention_k_paper, contrast: mean_vs_original}
+    - {budget: '250 k, SB3 default PPO hyperparameters', study: attention_recipe_converged, contrast: mean_vs_original}
 - claim: the attention that attends (focused, frozen) hovers closer than D (clipped)
   rows:
     - {budget: 100 k, study: attention_primary_paper, contrast: focused_vs_original_clipped}
     - {budget: 250 k, study: attention_primary_converged, contrast: focused_vs_original_clipped}
     - {budget: '100 k, k = 1', study: attention_k_paper, contrast: focused_vs_original}
+    - {budget: '250 k, SB3 defaults', study: attention_recipe_converged, contrast: focused_vs_original}
 - claim: the focused attention hovers closer than the mean (clipped)
   rows:
     - {budget: 100 k, study: attention_primary_paper, contrast: focused_vs_mean_clipped}
     - {budget: 250 k, study: attention_primary_converged, contrast: focused_vs_mean_clipped}
     - {budget: '100 k, k = 1', study: attention_k_paper, contrast: focused_vs_mean}
+    - {budget: '250 k, SB3 defaults', study: attention_recipe_converged, contrast: focused_vs_mean}
 - claim: the focused attention hovers closer than the mean (Q as printed, ≥ −10)
   rows:
     - {budget: 100 k, study: attention_primary_paper, contrast: focused_vs_mean_printed}
