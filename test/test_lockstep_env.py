@@ -13,6 +13,7 @@ from quad_rl.hover_env import HoverEnv, HoverTaskConfig
 from quad_rl.physics import SimConfig
 from quad_rl.reward import RewardConfig
 from quad_rl.ros.lockstep_env import LockstepHoverEnv, LockstepVecEnv
+from waits import wait_for
 
 TASK = HoverTaskConfig(episode_s=1.5)
 REWARD = RewardConfig(mode='frozen')
@@ -229,8 +230,17 @@ def test_two_envs_make_one_clock_that_a_use_sim_time_node_sees_only_move_forward
         vec.reset()
         for _ in range(3):  # the second simulator's time runs 3 control periods ahead
             vec.envs[1].reset()
+        # What /clock sent before the observer had discovered it is lost: count from its first.
+        for _ in range(100):
+            if seen:
+                break
+            vec.step(np.zeros((2, 4)))
+        first = len(seen)
+        assert first, 'the observer got no /clock message in 100 steps'
         for _ in range(40):
             vec.step(np.zeros((2, 4)))
+        wait_for(lambda: len(seen) >= first + 40, 5, 'a /clock message for each of 40 steps',
+                 lambda: f'{len(seen) - first}')
         publishers = observer.count_publishers('/clock')
     finally:
         vec.close()
@@ -238,6 +248,6 @@ def test_two_envs_make_one_clock_that_a_use_sim_time_node_sees_only_move_forward
         spinning.join(timeout=5)
         observer.destroy_node()
     stamps, now = np.array(seen).T if seen else ([], [])
-    assert publishers == 1 and len(seen) >= 40
+    assert publishers == 1
     assert np.all(np.diff(stamps) > 0), 'sim time on /clock went back'
     assert np.all(np.diff(now) >= 0) and now[-1] > 0, "the observer's clock went back"
