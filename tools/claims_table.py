@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import sys
 from pathlib import Path
 
@@ -25,13 +26,18 @@ END = '<!-- end of claims table -->'
 HEADER = ['| claim | budget | a | b | Holm p | verdict |', '|---|---|---:|---:|---:|---|']
 
 
+@functools.cache
+def _contrasts(study: str) -> dict[str, dict]:
+    """A study's contrasts file, by contrast name (read once, however many rows cite it)."""
+    with (RESULTS / f'{study}_contrasts.csv').open(newline='') as f:
+        return {row['contrast']: row for row in csv.DictReader(f)}
+
+
 def _contrast(study: str, name: str) -> dict:
-    path = RESULTS / f'{study}_contrasts.csv'
-    with path.open(newline='') as f:
-        for row in csv.DictReader(f):
-            if row['contrast'] == name:
-                return row
-    raise SystemExit(f'claims_table: no contrast {name!r} in {path.relative_to(ROOT)}')
+    if name not in _contrasts(study):
+        raise SystemExit(f'claims_table: no contrast {name!r} in '
+                         f'{(RESULTS / f"{study}_contrasts.csv").relative_to(ROOT)}')
+    return _contrasts(study)[name]
 
 
 def _verdict(verdict: str) -> str:
