@@ -213,8 +213,7 @@ def test_a_study_runs_seed_by_seed_so_a_stopped_one_has_every_variant(
             started.extend((run.directory.parent.name, run.directory.name) for run in pending)
             return []
     monkeypatch.setattr(runner, 'LocalPool', Recording)
-    exp = load_experiment(Path(__file__).parent.parent / 'config' / 'experiments'
-                          / 'attention_recipe.yaml')
+    exp = load_experiment('attention_recipe')  # a shipped study by name, as the CLI takes it
     assert runner.run_experiment(exp, 'tiny', out, 1, progress=False) == 0
     assert started == seed_major
 
