@@ -2,9 +2,13 @@
 # attention reward against the original algorithm (reward D), both trained under Gaussian
 # noise as in §6.3, evaluated under no disturbance, Dryden turbulence (MIL-F-8785C, W20 15 kt
 # with log-law shear and a 1 - cos gust) and random natural wind (ARMA), none of which they
-# saw in training. The paper trains 1 M steps (budget paper).
+# saw in training. The paper trains 1 M steps (budget paper). Q is clipped at 0 for every
+# variant (as printed, where every Q is negative ending the episode pays: the termination
+# confound), and each run's attention is seeded by its own seed.
 name: fig13_wind
 title: 'Fig. 13: A2C, SAC, PPO under Dryden turbulence and natural wind'
+train: {reward: {q_min: 0.0}}
+attention_seed: run
 figure_by: algo
 axes:
   algo:
@@ -47,4 +51,7 @@ budgets:
   tiny: {steps: 256, seeds: 1, eval_episodes: 1, train: {n_envs: 1}}
   reduced: {steps: 50000, seeds: 5, eval_episodes: 10}
   paper: {steps: 1000000, seeds: 5, eval_episodes: 20}
+  # Where the shipped PPO recipe has converged, in process (bit-identical to the graph, and
+  # fastest); run for PPO with --only algo=ppo (A2C's and SAC's recipes are not tuned).
+  converged: {steps: 250000, seeds: 10, eval_episodes: 20, train: {graph: in-process}}
 default_budget: reduced
