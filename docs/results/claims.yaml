@@ -1,4 +1,4 @@
-# The "Which claims hold" table of docs/results.md, written by tools/claims_table.py. Each
+# The "Which claims hold" table of docs/results.md, written by tools/results_doc.py. Each
 # claim has its rows. A generated row names the study file under docs/results/ (the stem of
 # its <stem>_contrasts.csv) and the contrast in it; the table prints that contrast's two
 # means, Holm-adjusted p and verdict as the study computed them. An earlier study's row has
