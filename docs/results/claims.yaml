@@ -69,9 +69,13 @@
 - claim: attention keeps the training reward from declining (Figs. 5–6)
   rows:
     - {budget: 'earlier, 50 k', verdict: 'holds on the environment''s metric (a Multi-PID vs D effect)'}
+    - {budget: '100 k, 10 seeds (no declared contrast)', verdict: 'not shown (the return in D rises to the end under both rewards: no decline to prevent)'}
 - claim: attention gives better control at every learning rate (Fig. 6)
   rows:
     - {budget: 'earlier, 50 k', verdict: not shown}
+    - {budget: '100 k, 10 seeds, lr 1e-4', study: fig5_6_learning_rates_paper, contrast: attention_vs_original_lr1e-4}
+    - {budget: '100 k, lr 2e-4', study: fig5_6_learning_rates_paper, contrast: attention_vs_original_lr2e-4}
+    - {budget: '100 k, lr 5e-4', study: fig5_6_learning_rates_paper, contrast: attention_vs_original_lr5e-4}
 - claim: all three algorithms benefit from attention under wind (Fig. 13)
   rows:
     - {budget: 'earlier, 50 k', verdict: not shown once corrected}
