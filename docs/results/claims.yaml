@@ -79,3 +79,6 @@
 - claim: all three algorithms benefit from attention under wind (Fig. 13)
   rows:
     - {budget: 'earlier, 50 k', verdict: not shown once corrected}
+    - {budget: '250 k, PPO, 9 seeds a side, no disturbance', study: fig13_wind_converged, contrast: ppo_none}
+    - {budget: '250 k, PPO, Dryden', study: fig13_wind_converged, contrast: ppo_dryden}
+    - {budget: '250 k, PPO, ARMA wind', study: fig13_wind_converged, contrast: ppo_wind}
