@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
@@ -154,3 +155,66 @@ def test_decode_state_keeps_a_fast_layout_for_each_pair_of_frames_it_sees():
         assert protocol.decode_state(data) == (STAMP_NS, pose, twist)  # the full decoder
         layout = next(lay for lay in protocol._ODOM_LAYOUTS if lay.frames == frames)
         assert layout.match(data) == protocol.decode_state(data)  # then the fast path
+
+
+def multi_dof(names, frame_id, transforms=(), twists=(), wrenches=()):
+    from geometry_msgs.msg import Transform, Twist, Wrench
+    from sensor_msgs.msg import MultiDOFJointState
+    msg = MultiDOFJointState(joint_names=list(names))
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(STAMP_NS, 1_000_000_000)
+    for t in transforms:
+        m = Transform()
+        (m.translation.x, m.translation.y, m.translation.z, m.rotation.x, m.rotation.y,
+         m.rotation.z, m.rotation.w) = t
+        msg.transforms.append(m)
+    for v in twists:
+        m = Twist()
+        m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y, m.angular.z = v
+        msg.twist.append(m)
+    for w in wrenches:
+        m = Wrench()
+        m.force.x, m.force.y, m.force.z, m.torque.x, m.torque.y, m.torque.z = w
+        msg.wrench.append(m)
+    return msg
+
+
+MULTI_DOF_CASES = [
+    ('fleet state', ['quad_0/base_link', 'quad_1/base_link', 'quad_12/base_link'], 'world',
+     ('transforms', 'twist')),
+    ('disturbance', ['quad_3/base_link'], 'map', ('twist', 'wrench')),
+    ('all three, no frame', ['a', 'bb'], '', ('transforms', 'twist', 'wrench')),
+    ('no joints', [], 'world', ('transforms', 'twist')),
+]
+
+
+@pytest.mark.parametrize('label, names, frame_id, fields', MULTI_DOF_CASES,
+                         ids=[c[0] for c in MULTI_DOF_CASES])
+def test_multi_dof_joint_state_bytes_match_rclpy_both_ways(label, names, frame_id, fields):
+    from sensor_msgs.msg import MultiDOFJointState
+    rng = np.random.default_rng(len(names))
+    arrays = {name: rng.normal(size=(len(names), size)) for name, size in cdr.MULTI_DOF_FIELDS
+              if name in fields}
+    if names:
+        arrays[fields[0]][0, :3] = (NAN, -0.0, INF)
+    enc = cdr.MultiDofEncoder(names, frame_id, fields)
+    ours = enc.encode(STAMP_NS, **arrays)
+    theirs = serialize_message(multi_dof(names, frame_id, *(
+        arrays.get(name, np.empty((0, size))).tolist() for name, size in cdr.MULTI_DOF_FIELDS)))
+    same_data(enc, ours, theirs)
+    back = deserialize_message(ours, MultiDOFJointState)
+    assert list(back.joint_names) == names and back.header.frame_id == frame_id
+    stamp, frame, got_names, got = cdr.decode_multi_dof(theirs)
+    assert (stamp, frame, got_names) == (STAMP_NS, frame_id, names)
+    for name, size in cdr.MULTI_DOF_FIELDS:
+        want = arrays.get(name, np.empty((0, size)))
+        assert got[name].shape == want.shape
+        assert got[name].tobytes() == np.ascontiguousarray(want, '<f8').tobytes()
+
+
+def test_a_multi_dof_field_of_another_length_than_the_joints_is_refused():
+    data = serialize_message(multi_dof(['a', 'b'], 'world', transforms=[[0.0] * 7]))
+    with pytest.raises(ValueError, match='1 transforms for 2 joints'):
+        cdr.decode_multi_dof(data)
+    with pytest.raises(ValueError, match='truncated'):
+        cdr.decode_multi_dof(serialize_message(multi_dof(['a'], 'w', [[0.0] * 7]))[:40])

@@ -14,6 +14,8 @@ from __future__ import annotations
 import struct
 from typing import Sequence
 
+import numpy as np
+
 ENCAPSULATION = b'\x00\x01\x00\x00'
 _ORIGIN = len(ENCAPSULATION)
 _U32 = struct.Struct('<I')
@@ -251,3 +253,88 @@ def decode_wrench(data, what: str = 'wrench'):
     force, torque = r.doubles(3), r.doubles(3)
     r.end()
     return stamp, force, torque
+
+
+# sensor_msgs/MultiDOFJointState: after the header and joint_names, three sequences of
+# fixed-size elements, all doubles: transforms (translation xyz, rotation xyzw), twist
+# (linear, angular), wrench (force, torque).
+MULTI_DOF_FIELDS = (('transforms', 7), ('twist', 6), ('wrench', 6))
+
+
+class MultiDofEncoder:
+    """MultiDOFJointState bytes for fixed joint names and frame: ``fields`` names which of
+    transforms, twist and wrench carry one element per joint (the others are empty); each
+    message writes only its stamp and those arrays."""
+
+    def __init__(self, names: Sequence[str], frame_id: str, fields: Sequence[str]):
+        known = [name for name, _ in MULTI_DOF_FIELDS]
+        if not set(fields) <= set(known):
+            raise ValueError(f'fields={list(fields)} are invalid: expected some of {known}')
+        w = _Writer()
+        self._stamp_at = _write_header(w, frame_id)
+        w.u32(len(names))
+        for name in names:
+            w.string(name)
+        self.names, self.count = tuple(names), len(names)
+        self._at: dict[str, tuple[int, int]] = {}
+        for name, size in MULTI_DOF_FIELDS:
+            n = self.count if name in fields else 0
+            w.u32(n)
+            self._at[name] = (w.doubles([0.0] * (n * size)), n * size)
+        self._template = bytes(w.buf)
+        self.padding = frozenset(w.padding)
+
+    def match(self, data) -> tuple[int, dict] | None:
+        """(stamp ns, {field: (n joints, element size) array}) of bytes in exactly this
+        encoder's layout (the same names, frame and fields), else None: then
+        decode_multi_dof reads them."""
+        n = len(self._template)
+        if not n <= len(data) <= n + TAIL_SLACK:
+            return None
+        fields = sorted([(self._stamp_at, _STAMP.size)] + [v for v in self._at.values() if v[1]])
+        at = 0
+        view = memoryview(data)
+        for start, size in fields:
+            size = size if start == self._stamp_at else 8 * size
+            if view[at:start] != self._template[at:start]:
+                return None
+            at = start + size
+        if view[at:n] != self._template[at:n]:
+            return None
+        sec, nanosec = _STAMP.unpack_from(data, self._stamp_at)
+        sizes = dict(MULTI_DOF_FIELDS)
+        return sec * 1_000_000_000 + nanosec, {
+            name: (np.frombuffer(data, '<f8', count, start).reshape(-1, sizes[name])
+                   if count else np.empty((0, sizes[name])))
+            for name, (start, count) in self._at.items()}
+
+    def encode(self, stamp_ns: int, **arrays) -> bytes:
+        """``arrays``: for each field of the encoder, an (n joints, element size) array."""
+        buf = bytearray(self._template)
+        _put_stamp(buf, self._stamp_at, stamp_ns)
+        for name, values in arrays.items():
+            start, n = self._at[name]
+            data = np.ascontiguousarray(values, dtype='<f8').tobytes()
+            if len(data) != 8 * n:
+                raise ValueError(f'{name} of {len(data) // 8} doubles is invalid: expected {n}')
+            buf[start:start + 8 * n] = data
+        return bytes(buf)
+
+
+def decode_multi_dof(data, what: str = 'MultiDOFJointState'):
+    """(stamp ns, frame_id, joint names, {field: (n, element size) float64 array}) of
+    MultiDOFJointState bytes; every non-empty field must have one element per joint."""
+    r = _Reader(data, what)
+    stamp = r.stamp_ns()
+    frame_id = r.string()
+    names = [r.string() for _ in range(r.u32())]
+    arrays = {}
+    for name, size in MULTI_DOF_FIELDS:
+        n = r.u32()
+        if n not in (0, len(names)):
+            raise ValueError(f'{what}: {n} {name} for {len(names)} joints are invalid: expected '
+                             f'none or {len(names)}')
+        arrays[name] = (np.frombuffer(r.data, '<f8', n * size, r._take(8 * n * size, 8))
+                        .reshape(n, size) if n else np.empty((0, size)))
+    r.end()
+    return stamp, frame_id, names, arrays
