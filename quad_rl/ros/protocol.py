@@ -235,6 +235,13 @@ def parameter(name: str, value) -> Parameter:
     return Parameter(name=name, value=pv)
 
 
+def integer_array_parameter(name: str, values) -> Parameter:
+    """A typed rcl_interfaces Parameter holding a list of integers."""
+    pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER_ARRAY,
+                        integer_array_value=[int(v) for v in values])
+    return Parameter(name=name, value=pv)
+
+
 def parameter_value(param: Parameter):
     """The Python value of a typed rcl_interfaces Parameter."""
     value = parameter_value_to_python(param.value)
@@ -340,6 +347,43 @@ class ResetCall:
             self._timer = None
 
 
+def call_in_order(node: Node, stages, answer_s: float, attempts: int) -> tuple[Future, list]:
+    """Make the calls of ``stages`` (each a list of (client, request)) stage after stage: a
+    stage's calls go out together, each as a :class:`ResetCall`, and the next stage starts
+    once all of them have accepted. The future ends with None once every call has accepted,
+    or with a RuntimeError naming a refusal (or the TimeoutError of a call nobody answered).
+    The list holds the calls in progress, for :meth:`ResetCall.cancel`."""
+    done, current = Future(), []
+
+    def next_stage(index: int) -> None:
+        calls = [(client, ResetCall(node, client, request, answer_s, attempts))
+                 for client, request in stages[index]]
+        current[:] = [call for _, call in calls]
+        waiting = set(range(len(calls)))
+
+        def answered(k: int, client, future) -> None:
+            if done.done():
+                return
+            error = future.exception()
+            if error is not None:
+                done.set_exception(error)
+            elif not future.result().successful:
+                done.set_exception(RuntimeError(f'{client.srv_name} refused the reset: '
+                                                f'{future.result().reason}'))
+            else:
+                waiting.discard(k)
+                if waiting:
+                    return
+                if index + 1 < len(stages):
+                    next_stage(index + 1)
+                else:
+                    done.set_result(None)
+        for k, (client, call) in enumerate(calls):
+            call.future.add_done_callback(lambda f, k=k, c=client: answered(k, c, f))
+    next_stage(0)
+    return done, current
+
+
 class LockstepClient:
     """The learner's side of the lockstep protocol, shared by the controller node and the graph
     env: the rotor_cmd publisher, the odom (and reward) subscriptions, and the reset clients.
@@ -399,30 +443,9 @@ class LockstepClient:
         once all have accepted, or with a RuntimeError naming a refusal (or the TimeoutError
         of a call nobody answered). Call it only after the command's known subscribers are
         matched (``wait_for_known_subscribers``), so an observer gets the episode whole."""
-        done = Future()
-        steps = [(c, reset_request(**peer_fields)) for c in self.peer_resets]
-        steps.append((self.sim_reset, reset_request(**sim_fields)))
-
-        def next_call(index: int) -> None:
-            client, request = steps[index]
-            call = ResetCall(self.node, client, request, self.answer_s, self.attempts)
-            self._calls = [call]
-
-            def answered(future) -> None:
-                if done.done():
-                    return
-                error = future.exception()
-                if error is not None:
-                    done.set_exception(error)
-                elif not future.result().successful:
-                    done.set_exception(RuntimeError(f'{client.srv_name} refused the reset: '
-                                                    f'{future.result().reason}'))
-                elif index + 1 < len(steps):
-                    next_call(index + 1)
-                else:
-                    done.set_result(None)
-            call.future.add_done_callback(answered)
-        next_call(0)
+        stages = [[(c, reset_request(**peer_fields))] for c in self.peer_resets]
+        stages.append([(self.sim_reset, reset_request(**sim_fields))])
+        done, self._calls = call_in_order(self.node, stages, self.answer_s, self.attempts)
         return done
 
     def cancel(self) -> None:
@@ -437,3 +460,205 @@ class LockstepClient:
         data = self._encoder.encode(stamp_ns, rad_s)
         self.cmd_pub.publish(data)
         return data
+
+
+# -- the fleet protocol ---------------------------------------------------------------------
+# One node set steps a fleet of K vehicles; every message of a step carries the whole fleet
+# (docs/design.md §2). Vehicle i of fleet j is vehicle j*K + i of the graph, named quad_<n>,
+# its body frame quad_<n>/base_link; the fleet's nodes live in /fleet_<j>.
+
+FLEET_STATE = 'fleet/state'
+FLEET_COMMAND = 'fleet/rotor_cmd'
+FLEET_REWARD = 'fleet/reward'
+FLEET_DISTURBANCE = 'fleet/disturbance'
+FLEET_RESET = 'fleet/reset'
+FLEET_REWARD_RESET = 'fleet/reward/reset'
+FLEET_DISTURBANCE_RESET = 'fleet/disturbance/reset'
+FLEET_RESET_FIELDS = ('vehicles', 'seed', 'episode')
+
+
+def fleet_namespace(index: int) -> str:
+    """The namespace of the index-th fleet's node set."""
+    return f'/fleet_{index}'
+
+
+def vehicle_name(index: int) -> str:
+    """The graph's index-th vehicle (env index ``j K + i``)."""
+    return f'quad_{index}'
+
+
+class FleetLayout:
+    """The names and message layouts of one fleet: ``count`` vehicles numbered from ``first``.
+    States and rewards list the vehicles they move (all of them for a step, those reset for a
+    reset); commands always hold the whole fleet. Encoders of the whole fleet are built once,
+    those of a subset when first needed (resets)."""
+
+    def __init__(self, first: int, count: int, world_frame: str = 'world'):
+        if count < 1 or first < 0:
+            raise ValueError(f'a fleet of {count} vehicles from {first} is invalid: expected '
+                             'at least one vehicle, numbered from 0 or more')
+        self.first, self.count, self.world_frame = first, count, world_frame
+        self.vehicles = [vehicle_name(first + i) for i in range(count)]
+        self.frames = [f'{v}/base_link' for v in self.vehicles]
+        self._index = {frame: i for i, frame in enumerate(self.frames)}
+        self.command_names = [f'{v}/{r}' for v in self.vehicles for r in ROTOR_NAMES]
+        self._reward_index = {f'{v}/{REWARD_NAMES[0]}': i for i, v in enumerate(self.vehicles)}
+        self.command = cdr.JointStateEncoder(self.command_names, 'velocity', 4 * count)
+        # The whole fleet's state and reward, for the decoders' fast path.
+        self._all = tuple(range(count))
+        self._state_all = cdr.MultiDofEncoder(self.frames, world_frame, ('transforms', 'twist'))
+        self._reward_all = cdr.JointStateEncoder(
+            [f'{v}/{name}' for v in self.vehicles for name in REWARD_NAMES], 'position',
+            count * len(REWARD_NAMES))
+        self._states: dict[tuple, cdr.MultiDofEncoder] = {self._all: self._state_all}
+        self._disturbances: dict[tuple, cdr.MultiDofEncoder] = {}
+        self._rewards: dict[tuple, cdr.JointStateEncoder] = {self._all: self._reward_all}
+
+    def _encoder(self, cache: dict, indices: tuple, make):
+        enc = cache.get(indices)
+        if enc is None:
+            if len(cache) >= 256:
+                cache.clear()
+            enc = cache[indices] = make(indices)
+        return enc
+
+    def _indices(self, names, what: str) -> list[int]:
+        try:
+            indices = [self._index[name] for name in names]
+        except KeyError as exc:
+            raise ValueError(f'{what} names vehicle frame {exc.args[0]!r}, which is not in this '
+                             f'fleet: expected some of {self.frames[0]} .. '
+                             f'{self.frames[-1]}') from None
+        if len(set(indices)) != len(indices):
+            raise ValueError(f'{what} names a vehicle twice: {list(names)}')
+        return indices
+
+    # state: pose (world) and body twist of each vehicle it moves
+    def encode_state(self, stamp_ns: int, indices, poses, twists) -> bytes:
+        enc = self._encoder(self._states, tuple(indices), lambda ix: cdr.MultiDofEncoder(
+            [self.frames[i] for i in ix], self.world_frame, ('transforms', 'twist')))
+        return enc.encode(stamp_ns, transforms=poses, twist=twists)
+
+    def decode_state(self, data):
+        """(stamp ns, vehicle indices, poses (n, 7), body twists (n, 6)); a one-line
+        ValueError for anything else."""
+        hit = self._state_all.match(data)
+        if hit is not None:
+            return hit[0], list(self._all), hit[1]['transforms'], hit[1]['twist']
+        stamp, _, names, arrays = cdr.decode_multi_dof(data, FLEET_STATE)
+        indices = self._indices(names, FLEET_STATE)
+        if len(arrays['transforms']) != len(names) or len(arrays['twist']) != len(names):
+            raise ValueError(f'{FLEET_STATE} without a pose and a twist for each of its '
+                             f'{len(names)} vehicles is invalid')
+        return stamp, indices, arrays['transforms'], arrays['twist']
+
+    # command: every vehicle's rotor speeds, rad/s
+    def decode_command(self, data):
+        """(stamp ns, rotor speeds (K, 4) rad/s); a one-line ValueError for anything else."""
+        hit = self.command.match(data)
+        if hit is None:
+            stamp, _, names, _, velocity, _ = cdr.decode_joint_state(data, FLEET_COMMAND)
+            if names != self.command_names or len(velocity) != 4 * self.count:
+                raise ValueError(f'{FLEET_COMMAND} with {len(names)} names and {len(velocity)} '
+                                 f'speeds is invalid: expected {self.command_names[0]} .. '
+                                 f'{self.command_names[-1]} ({4 * self.count}) with a speed each')
+            hit = stamp, velocity
+        return hit[0], np.asarray(hit[1], float).reshape(self.count, 4)
+
+    # reward: one REWARD_NAMES record per vehicle it answers
+    def encode_reward(self, stamp_ns: int, indices, records) -> bytes:
+        enc = self._encoder(self._rewards, tuple(indices), lambda ix: cdr.JointStateEncoder(
+            [f'{self.vehicles[i]}/{name}' for i in ix for name in REWARD_NAMES], 'position',
+            len(ix) * len(REWARD_NAMES)))
+        return enc.encode(stamp_ns, np.asarray(records, float).ravel().tolist())
+
+    def decode_reward(self, data):
+        """(stamp ns, vehicle indices, records (n, len(REWARD_NAMES)))."""
+        width = len(REWARD_NAMES)
+        hit = self._reward_all.match(data)
+        if hit is not None:
+            return hit[0], list(self._all), np.asarray(hit[1]).reshape(self.count, width)
+        stamp, _, names, position, _, _ = cdr.decode_joint_state(data, FLEET_REWARD)
+        if len(names) % width or len(position) != len(names):
+            raise ValueError(f'{FLEET_REWARD} with {len(names)} names and {len(position)} '
+                             f'values is invalid: expected {width} named values per vehicle')
+        try:
+            indices = [self._reward_index[name] for name in names[::width]]
+        except KeyError as exc:
+            raise ValueError(f'{FLEET_REWARD} names {exc.args[0]!r}, which is not a reward of '
+                             'this fleet') from None
+        expected = [f'{self.vehicles[i]}/{n}' for i in indices for n in REWARD_NAMES]
+        if names != expected:
+            raise ValueError(f'{FLEET_REWARD} names are invalid: expected <vehicle>/'
+                             f'{", ".join(REWARD_NAMES)} per vehicle')
+        return stamp, indices, np.asarray(position, float).reshape(len(indices), width)
+
+    # disturbance: force and torque (wrench) and wind velocity (twist.linear), world frame
+    def encode_disturbance(self, stamp_ns: int, indices, wrenches, winds) -> bytes:
+        enc = self._encoder(self._disturbances, tuple(indices), lambda ix: cdr.MultiDofEncoder(
+            [self.frames[i] for i in ix], self.world_frame, ('twist', 'wrench')))
+        winds = np.asarray(winds, float)
+        return enc.encode(stamp_ns, twist=np.hstack([winds, np.zeros_like(winds)]),
+                          wrench=wrenches)
+
+    def decode_disturbance(self, data):
+        """(stamp ns, vehicle indices, wrenches (n, 6): force, torque; winds (n, 3))."""
+        stamp, _, names, arrays = cdr.decode_multi_dof(data, FLEET_DISTURBANCE)
+        indices = self._indices(names, FLEET_DISTURBANCE)
+        if len(arrays['wrench']) != len(names) or len(arrays['twist']) != len(names):
+            raise ValueError(f'{FLEET_DISTURBANCE} without a wrench and a wind (twist) for '
+                             f'each of its {len(names)} vehicles is invalid')
+        return stamp, indices, arrays['wrench'], arrays['twist'][:, :3]
+
+
+def fleet_reset_request(indices, seeds, episodes=None, positions=None,
+                        after_stamp_ns: int | None = None) -> SetParameters.Request:
+    """A fleet reset: which vehicles (indices in the fleet), each one's seed, and for the
+    observers its episode number, for the simulator its start position (and, restarted in a
+    running graph, the stamp its sim time goes on from)."""
+    params = [integer_array_parameter('vehicles', indices),
+              integer_array_parameter('seed', seeds)]
+    if episodes is not None:
+        params.append(integer_array_parameter('episode', episodes))
+    if positions is not None:
+        params.append(parameter('position_m', np.asarray(positions, float).ravel().tolist()))
+    if after_stamp_ns is not None:
+        params.append(parameter('after_stamp_ns', int(after_stamp_ns)))
+    return SetParameters.Request(parameters=params)
+
+
+def parse_fleet_reset(request, count: int, positions: bool = False) -> dict:
+    """The fields of a fleet reset as lists per vehicle (``vehicles``, ``seed``, ``episode``
+    and, with ``positions`` (the simulator's), ``position_m`` as 3-lists and the optional
+    ``after_stamp_ns``); a one-line ConfigError names a bad or unknown field."""
+    fields = FLEET_RESET_FIELDS + (('position_m', 'after_stamp_ns') if positions else ())
+    values = {}
+    for param in request.parameters:
+        if param.name not in fields:
+            raise ConfigError(f'reset parameter {param.name!r} is unknown: expected one of '
+                              f'{", ".join(fields)}')
+        values[param.name] = parameter_value(param)
+    vehicles = values.get('vehicles')
+    if (not isinstance(vehicles, list) or not vehicles
+            or not all(isinstance(v, int) and 0 <= v < count for v in vehicles)
+            or len(set(vehicles)) != len(vehicles)):
+        raise ConfigError(f'reset parameter vehicles={vehicles!r} is invalid: expected distinct '
+                          f'vehicle indices in 0..{count - 1}')
+    for name in ('seed', 'episode'):
+        value = values.get(name, [0] * len(vehicles))
+        if (not isinstance(value, list) or len(value) != len(vehicles)
+                or not all(isinstance(v, int) and v >= 0 for v in value)):
+            raise ConfigError(f'reset parameter {name}={value!r} is invalid: expected one '
+                              f'integer >= 0 per vehicle ({len(vehicles)})')
+        values[name] = value
+    after = values.get('after_stamp_ns', 0)
+    if not isinstance(after, int) or isinstance(after, bool) or after < 0:
+        raise ConfigError(f'reset parameter after_stamp_ns={after!r} is invalid: expected an '
+                          'integer >= 0')
+    if positions and 'position_m' in values:
+        flat = values['position_m']
+        if not isinstance(flat, list) or len(flat) != 3 * len(vehicles):
+            raise ConfigError(f'reset parameter position_m={flat!r} is invalid: expected 3 '
+                              f'numbers per vehicle ({3 * len(vehicles)})')
+        values['position_m'] = [flat[3 * i:3 * i + 3] for i in range(len(vehicles))]
+    return values
