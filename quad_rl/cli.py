@@ -99,7 +99,8 @@ def train_config(args):
     namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
         if args.namespaces else {'n_envs': args.n_envs}
     overrides = {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
-                 'total_timesteps': args.steps, 'init_from': args.init_from, **namespaces}
+                 'total_timesteps': args.steps, 'init_from': args.init_from,
+                 'fleet_size': args.fleet_size, **namespaces}
     if args.resume:
         if args.config:
             raise ConfigError(f'--config {args.config} cannot be given with --resume: a '
@@ -135,6 +136,9 @@ def _train(args) -> int:
         print('resumed with ' + ', '.join(f'{k} {a} -> {b}' for k, (a, b) in changes.items())
               + f' (recorded in {run_dir / "resumes.yaml"})')
     record = cfg.graph != 'in-process' and not args.no_record
+    if record and cfg.fleet_size:
+        raise ConfigError(f'fleet_size={cfg.fleet_size} records no bag yet: expected '
+                          '--no-record with fleets')
     recorder: contextlib.AbstractContextManager = contextlib.nullcontext()
     if record:
         from quad_rl.ros.lockstep_env import env_namespaces
@@ -313,6 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a finished run whose final policy, optimizer and normalization this "
                     "new run starts from, e.g. a curriculum's previous stage (default: the "
                     "config's init_from, empty: a fresh policy)")
+    tr.add_argument('--fleet-size', type=int, metavar='K',
+                    help='over the graph, fleets of K vehicles, one node set each, every step '
+                    "one message per hop for the whole fleet; K divides --n-envs (default: "
+                    "the config's, 0: one node set per env)")
     tr.add_argument('--no-record', action='store_true',
                     help='do not record the graph\'s topics to a bag (default: record)')
     tr.add_argument('--namespaces', nargs='+', metavar='NS',

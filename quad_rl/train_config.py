@@ -32,6 +32,10 @@ class TrainConfig:
                        'already running, e.g. from launch/train.launch.py).')
     n_envs: int = field(1, 'Parallel envs; over the graph each is a namespaced '
                         'simulator/reward pair (/quad_0, /quad_1, ...).')
+    fleet_size: int = field(0, 'Over the graph: 0 = one node set per env (the per-vehicle '
+                            'protocol); K >= 1 = fleets of K vehicles, one node set each '
+                            '(/fleet_0, /fleet_1, ...), every step one message per hop for '
+                            'the whole fleet; n_envs must be a multiple of K. No bag yet.')
     namespaces: list = field([], "The namespaces of the envs' node sets, one per env (empty: "
                              '/quad_0 .. /quad_<n_envs-1>); e.g. those that quad-rl serve '
                              'runs on other hosts, for graph external.')
@@ -88,6 +92,15 @@ class TrainConfig:
         require(not self.stop_distance_m or self.eval_every_steps, 'stop_distance_m',
                 self.stop_distance_m, '0 unless eval_every_steps is set (it stops at an '
                 'evaluation)')
+        require(isinstance(self.fleet_size, int) and not isinstance(self.fleet_size, bool)
+                and self.fleet_size >= 0 and (self.fleet_size == 0
+                                              or self.n_envs % self.fleet_size == 0),
+                'fleet_size', self.fleet_size, f'0 or an integer >= 1 dividing n_envs '
+                f'({self.n_envs})')
+        require(not self.fleet_size or self.graph in ('composed', 'processes'), 'fleet_size',
+                self.fleet_size, f'0 with graph={self.graph} (fleets run composed or processes)')
+        require(not (self.fleet_size and self.namespaces), 'fleet_size', self.fleet_size,
+                '0 with namespaces (a fleet names its own, /fleet_<j>)')
         require_namespaces('namespaces', self.namespaces)
         require(not self.namespaces or len(self.namespaces) == self.n_envs, 'namespaces',
                 self.namespaces, f'one per env (n_envs={self.n_envs})')

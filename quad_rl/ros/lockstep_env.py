@@ -22,14 +22,14 @@ from quad_rl.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
-from quad_rl.ros.peers import Peers, node_set_parameters
+from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
                                   LockstepClient, env_namespace, state_of)
 from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
 
 
-class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
+class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
     """The hover task of :class:`quad_rl.hover_env.HoverEnv`, with the simulator and the
     reward node on the other side of real topics: in this process on one executor
     (``composed``), as the installed executables (``processes``), or already running
@@ -129,24 +129,6 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
                                    f'{", ".join(missing)}')
             self._spin(Future(), 0.02)
 
-    def _spin(self, future: Future, timeout_s: float = 0.1) -> None:
-        # spin_once until done, not spin_until_future_complete: rclpy's EventsExecutor leaks
-        # one Python object per spin_until_future_complete call (the py::cpp_function it adds
-        # as the future's done callback): +35 MB per million steps (bench/bench_soak.py).
-        deadline = time.monotonic() + timeout_s
-        try:
-            while not future.done() and self.context.ok():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0:
-                    break
-                self.executor.spin_once(timeout_sec=remaining)
-        except Exception:
-            # A signal shuts the context down under the executor, which may then fail in
-            # the middle of a callback: that is an interrupt, not an error of the graph.
-            if not self.context.ok():
-                raise KeyboardInterrupt from None
-            raise
-
     def _on_odom(self, t: int, pose, twist) -> None:
         if t > self._last_ns:
             self._state = (t, pose, twist)
@@ -160,50 +142,6 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
         if (self._waiting is not None and not self._waiting.done()
                 and self._state is not None and self._state[0] in self._rewards):
             self._waiting.set_result(True)
-
-    def _wait(self, future: Future, what, resend=None, busy_s: float = 0.0,
-              timeout_s: float | None = None) -> None:
-        """Spin until ``future`` is done. A third of ``step_timeout_s`` without it, call
-        ``resend`` (the simulator steps once per stamp, so a repeated command is harmless) and
-        probe the peers; a peer whose process has exited, or that has not answered its probe
-        by ``step_timeout_s`` (plus ``busy_s``, for a peer that may be inside a callback that
-        long), is lost (NodeLost). ``what`` (a string or a function giving one) names what is
-        awaited, for the messages; with every peer answering, no answer within ``timeout_s``
-        (default ``answer_timeout_s``) is a TimeoutError."""
-        timeout_s = self.answer_timeout_s if timeout_s is None else timeout_s
-        start = time.monotonic()
-        period = self.step_timeout_s / 3
-        next_check = start + period
-        probes, probed_at = None, 0.0
-        try:
-            while not future.done():
-                if not self.context.ok():
-                    raise KeyboardInterrupt
-                now = time.monotonic()
-                if now - start > 0.1:  # never on the fast path of a step
-                    self.peers.check_processes(_text(what))
-                if now >= next_check:
-                    next_check = now + period
-                    if resend is not None:
-                        resend()
-                    if probes is None:
-                        probes, probed_at = self.peers.probe(self.peers.names), now
-                if probes is not None:
-                    if all(f.done() for f in probes.values()):
-                        probes = None
-                    elif now - probed_at >= self.step_timeout_s - period + busy_s:
-                        quiet = [name for name, f in probes.items() if not f.done()]
-                        raise self.peers.lose(
-                            quiet, f'it did not answer a probe within '
-                            f'{now - probed_at:.1f} s while the env waited '
-                            f'{now - start:.1f} s for {_text(what)}')
-                if now > start + timeout_s:
-                    raise TimeoutError(f'{_text(what)} did not arrive within {timeout_s:g} s, '
-                                       'although every peer answers its probes')
-                self._spin(future, 0.05)
-        finally:
-            if probes is not None:
-                self.peers.drop(probes)
 
     # -- node faults -----------------------------------------------------------------
 
@@ -366,10 +304,6 @@ class LockstepHoverEnv(ReplayableEpisodes, gym.Env):
                 rclpy.try_shutdown(context=self.context)
 
 
-def _text(what) -> str:
-    return what() if callable(what) else what
-
-
 class LockstepVecEnv(DummyVecEnv):
     """N lockstep envs stepped together: every env's command is published before any env's
     answer is awaited, so their simulators (and reward nodes) step at the same time, as N
@@ -397,11 +331,15 @@ def env_namespaces(cfg: TrainConfig) -> list[str]:
     return cfg.namespaces or [env_namespace(i) for i in range(cfg.n_envs)]
 
 
-def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> LockstepVecEnv:
-    """The training envs of a graph run (quad_rl.training.VecEnvFactory): ``cfg.n_envs``
+def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None):
+    """The training envs of a graph run (quad_rl.training.VecEnvFactory): with
+    ``cfg.fleet_size`` the fleets' VecEnv (quad_rl.ros.fleet_env), else ``cfg.n_envs``
     LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of the i-th
     of env_namespaces(cfg), started per ``cfg.graph``; the first env's simulator is the
     graph's one /clock (docs/design.md §3)."""
+    if cfg.fleet_size:
+        from quad_rl.ros.fleet_env import fleet_vec_env
+        return fleet_vec_env(cfg, log_dir)
     task, sim, reward = cfg.configs()
 
     def make(namespace: str, publish_clock: bool):

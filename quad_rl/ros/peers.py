@@ -56,20 +56,26 @@ def node_set_parameters(task: HoverTaskConfig, sim: SimConfig, reward: RewardCon
     return params
 
 
-def node_set_commands(params: dict[str, dict], namespace: str | None) -> dict[str, list[str]]:
-    """The command lines of a node set's processes (the installed executables), by name."""
-    return {name: [str(node_executable(name))] + params_args(overrides=values,
-                                                             namespace=namespace)
+def node_set_commands(params: dict[str, dict], namespace: str | None,
+                      executables: dict[str, str] | None = None) -> dict[str, list[str]]:
+    """The command lines of a node set's processes (the installed executables, by default
+    named as the nodes), by node name."""
+    executables = executables or {}
+    return {name: [str(node_executable(executables.get(name, name)))]
+            + params_args(overrides=values, namespace=namespace)
             for name, values in params.items()}
 
 
 class Peers:
-    """``params`` maps each peer's node name to its parameters. ``lost`` holds the short names
+    """``params`` maps each peer's node name to its parameters; ``nodes`` and ``executables``
+    give each name's node class (composed) and executable (processes), by default the
+    per-vehicle nodes'. ``lost`` holds the short names
     of the peers found lost and not yet back; ``processes`` the live processes this object
     started (graph ``processes``), ``commands`` the command lines that started them."""
 
     def __init__(self, node: Node, params: dict[str, dict], mode: str, executor,
-                 log_dir: Path | None = None):
+                 log_dir: Path | None = None, nodes: dict | None = None,
+                 executables: dict[str, str] | None = None):
         if mode not in GRAPH_MODES:
             raise ValueError(f'mode={mode!r} is invalid: expected one of {GRAPH_MODES}')
         self.node = node
@@ -81,12 +87,12 @@ class Peers:
         ns = {'namespace': namespace} if namespace != '/' else {}
         if mode == 'composed':
             for name, values in params.items():
-                peer = PEER_NODES[name](context=node.context, parameter_overrides=[
+                peer = (nodes or PEER_NODES)[name](context=node.context, parameter_overrides=[
                     Parameter(k, value=v) for k, v in values.items()], **ns)
                 self._nodes.append(peer)
                 executor.add_node(peer)
         elif mode == 'processes':
-            self.commands = node_set_commands(params, ns.get('namespace'))
+            self.commands = node_set_commands(params, ns.get('namespace'), executables)
             self._env = ros_environment(int(node.context.get_domain_id()))
             self._log_dir = log_dir
             self._procs = self._stack.enter_context(node_processes(
@@ -188,6 +194,78 @@ class Peers:
             peer.destroy_node()
         self._nodes = []
         self._stack.close()
+
+
+def _text(what) -> str:
+    return what() if callable(what) else what
+
+
+class PeerWaits:
+    """Waiting on a node set while watching it, shared by the per-vehicle env and a fleet's
+    link: needs ``context``, ``executor``, ``peers``, ``step_timeout_s`` and
+    ``answer_timeout_s``."""
+
+    def _spin(self, future: Future, timeout_s: float = 0.1) -> None:
+        # spin_once until done, not spin_until_future_complete: rclpy's EventsExecutor leaks
+        # one Python object per spin_until_future_complete call (the py::cpp_function it adds
+        # as the future's done callback): +35 MB per million steps (bench/bench_soak.py).
+        deadline = time.monotonic() + timeout_s
+        try:
+            while not future.done() and self.context.ok():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    break
+                self.executor.spin_once(timeout_sec=remaining)
+        except Exception:
+            # A signal shuts the context down under the executor, which may then fail in
+            # the middle of a callback: that is an interrupt, not an error of the graph.
+            if not self.context.ok():
+                raise KeyboardInterrupt from None
+            raise
+
+    def _wait(self, future: Future, what, resend=None, busy_s: float = 0.0,
+              timeout_s: float | None = None) -> None:
+        """Spin until ``future`` is done. A third of ``step_timeout_s`` without it, call
+        ``resend`` (the simulator steps once per stamp, so a repeated command is harmless) and
+        probe the peers; a peer whose process has exited, or that has not answered its probe
+        by ``step_timeout_s`` (plus ``busy_s``, for a peer that may be inside a callback that
+        long), is lost (NodeLost). ``what`` (a string or a function giving one) names what is
+        awaited, for the messages; with every peer answering, no answer within ``timeout_s``
+        (default ``answer_timeout_s``) is a TimeoutError."""
+        timeout_s = self.answer_timeout_s if timeout_s is None else timeout_s
+        start = time.monotonic()
+        period = self.step_timeout_s / 3
+        next_check = start + period
+        probes, probed_at = None, 0.0
+        try:
+            while not future.done():
+                if not self.context.ok():
+                    raise KeyboardInterrupt
+                now = time.monotonic()
+                if now - start > 0.1:  # never on the fast path of a step
+                    self.peers.check_processes(_text(what))
+                if now >= next_check:
+                    next_check = now + period
+                    if resend is not None:
+                        resend()
+                    if probes is None:
+                        probes, probed_at = self.peers.probe(self.peers.names), now
+                if probes is not None:
+                    if all(f.done() for f in probes.values()):
+                        probes = None
+                    elif now - probed_at >= self.step_timeout_s - period + busy_s:
+                        quiet = [name for name, f in probes.items() if not f.done()]
+                        raise self.peers.lose(
+                            quiet, f'it did not answer a probe within '
+                            f'{now - probed_at:.1f} s while the env waited '
+                            f'{now - start:.1f} s for {_text(what)}')
+                if now > start + timeout_s:
+                    raise TimeoutError(f'{_text(what)} did not arrive within {timeout_s:g} s, '
+                                       'although every peer answers its probes')
+                self._spin(future, 0.05)
+        finally:
+            if probes is not None:
+                self.peers.drop(probes)
 
 
 def serve(params: dict[str, dict], namespaces: list[str], log_dir: Path, stop: Callable,

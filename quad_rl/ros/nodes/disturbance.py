@@ -76,22 +76,25 @@ class DisturbanceNode(Node):
         self.config, self.disturbance, self.dt_s = build_from_parameters(
             self._parameter_values())
         self._pending: tuple[DisturbanceConfig, ComposedDisturbance, float] | None = None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.disturbance.reset(episode_seed(self.config.seed, 0))
         self._episode_start_ns: int | None = None
         self._last_ns = -1
         self._warned_dt = False
+        self._wire()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # The reset service appears only once the simulator is connected both ways: the
+        # simulator publishes an episode's first state once, and waits for our answer to it.
+        self._match_timer = wall_timer(self, 0.02, self._offer_reset)
+        self.get_logger().info(f'{self.get_name()} ready: {self._describe()}')
 
+    def _wire(self) -> None:
+        """The node's topics (the fleet node has its own)."""
         self._wrench = WrenchStamped()
         self._wind = Vector3Stamped()
         self._wrench_pub = self.create_publisher(WrenchStamped, WRENCH, LOOP_QOS)
         self._wind_pub = self.create_publisher(Vector3Stamped, WIND, LOOP_QOS)
         self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
                                                   raw=True)
-        # The reset service appears only once the simulator is connected both ways: the
-        # simulator publishes an episode's first state once, and waits for our answer to it.
-        self._match_timer = wall_timer(self, 0.02, self._offer_reset)
-        self.get_logger().info(f'disturbance ready: {self._describe()}')
 
     def _offer_reset(self) -> None:
         if (self._odom_sub.get_publisher_count() > 0

@@ -1,0 +1,172 @@
+"""Fleets over the graph: F fleets of K vehicles return, per vehicle, what F K in-process
+envs return, step for step, across per-vehicle resets and with a disturbance."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.physics import SimConfig
+from quad_rl.processes import NodeLost
+from quad_rl.reward import RewardConfig
+from quad_rl.ros.fleet_env import FleetLink, FleetVecEnv
+
+REWARD = RewardConfig(mode='frozen')
+# Short episodes that the actions end by tilting too far, and a force and a wind: per-vehicle
+# auto-resets at different steps, the termination penalty and both channels cross the wire; the
+# sine makes a force of the episode's time.
+TASK = HoverTaskConfig(episode_s=0.5, termination_penalty=3.0)
+DISTURBANCE = {'models': ['gaussian', 'arma_wind', 'sine'], 'gaussian': {'sigma_n': [0.02] * 3},
+               'sine': {'period_s': 0.2}}
+
+
+def fleets(mode, prefix, log_dir, fleets=2, size=3, disturbance=DISTURBANCE, step_timeout_s=5.0,
+           **vec_kwargs):
+    links = []
+    try:
+        for j in range(fleets):
+            # Parity, not fault detection: node processes on a loaded 2-core machine may
+            # answer a probe late, so the probes get more time than the default 1.5 s.
+            links.append(FleetLink(j, size, TASK, SimConfig(), REWARD, mode, disturbance,
+                                   step_timeout_s=step_timeout_s, log_dir=log_dir,
+                                   prefix=prefix,
+                                   publish_clock=j == 0))
+    except BaseException:
+        for link in links:
+            link.close()
+        raise
+    return FleetVecEnv(links, TASK, SimConfig(), REWARD.mode, **vec_kwargs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('mode', ['composed', 'processes'])
+def test_two_fleets_of_three_match_six_in_process_envs(ros_env, ros_namespace, mode, tmp_path):
+    vec = fleets(mode, ros_namespace, tmp_path)
+    twin = DummyVecEnv([lambda: HoverEnv(TASK, reward=REWARD, disturbance=DISTURBANCE)
+                        for _ in range(6)])
+    calm = DummyVecEnv([lambda: HoverEnv(TASK, reward=REWARD) for _ in range(6)])
+    try:
+        for v in (vec, twin, calm):
+            v.seed(7)
+        obs, ref, _ = vec.reset(), twin.reset(), calm.reset()
+        assert np.array_equal(obs, ref) and len({o.tobytes() for o in obs}) == 6
+        ends, terminations, moved = np.zeros(6, int), 0, 0.0
+        for k in range(60):
+            actions = 0.3 * np.sin(0.2 * k + np.arange(24).reshape(6, 4))
+            obs, rewards, dones, infos = vec.step(actions)
+            ref, ref_rewards, ref_dones, ref_infos = twin.step(actions)
+            moved = max(moved, float(np.abs(ref - calm.step(actions)[0]).max()))
+            assert np.array_equal(obs, ref) and np.array_equal(rewards, ref_rewards)
+            assert np.array_equal(dones, ref_dones)
+            for info, ref_info in zip(infos, ref_infos):
+                assert info['env_reward'] == ref_info['env_reward']
+                assert np.array_equal(info['reward_weights'], ref_info['reward_weights'])
+                assert info['TimeLimit.truncated'] == ref_info['TimeLimit.truncated']
+                assert ('terminal_observation' in info) == ('terminal_observation' in ref_info)
+                if 'terminal_observation' in ref_info:
+                    assert np.array_equal(info['terminal_observation'],
+                                          ref_info['terminal_observation'])
+            ends += dones
+            terminations += sum(d and not i['TimeLimit.truncated'] for d, i in zip(dones, infos))
+        # Every vehicle ended three episodes or more, some by leaving the envelope, and the
+        # disturbance moved them.
+        assert np.all(ends >= 3) and terminations > 0 and moved > 1e-4
+    finally:
+        vec.close()
+
+
+def hover_actions(n: int, k: int) -> np.ndarray:
+    """Small actions that keep every vehicle flying for a while."""
+    return 0.05 * np.sin(0.3 * k + np.arange(4 * n).reshape(n, 4))
+
+
+@pytest.mark.slow
+def test_a_killed_fleet_simulator_is_named_within_2s_and_stops_the_run(
+        ros_env, ros_namespace, tmp_path):
+    vec = fleets('processes', ros_namespace, tmp_path, disturbance=None, step_timeout_s=1.5)
+    try:
+        vec.seed(4)
+        vec.reset()
+        for k in range(5):
+            vec.step(hover_actions(6, k))
+        os.kill(vec.links[1].peers.processes['simulator'].pid, signal.SIGKILL)
+        killed = time.monotonic()
+        with pytest.raises(NodeLost) as err:
+            for k in range(30):
+                vec.step(hover_actions(6, k))
+        detected_s = time.monotonic() - killed
+    finally:
+        vec.close()
+    print(f'\nfleet simulator 2 of 2 (stop): killed -> named in {detected_s:.3f} s')
+    assert err.value.nodes == [f'{ros_namespace}/fleet_1/simulator']
+    assert detected_s < 2.0
+
+
+@pytest.mark.slow
+def test_with_restart_the_killed_fleet_is_restarted_and_only_its_episodes_are_cut_short(
+        ros_env, ros_namespace, tmp_path, capfd):
+    vec = fleets('processes', ros_namespace, tmp_path, disturbance=None, step_timeout_s=1.5,
+                 on_node_loss='restart', node_wait_s=30.0)
+    try:
+        vec.seed(4)
+        vec.reset()
+        for k in range(5):
+            vec.step(hover_actions(6, k))
+        old = vec.links[1].peers.processes['simulator']
+        capfd.readouterr()
+        os.kill(old.pid, signal.SIGKILL)
+        killed = time.time()
+        for k in range(30):
+            obs, _, dones, infos = vec.step(hover_actions(6, k))
+            if dones.any():
+                break
+        # When the learner's log named it: "[ERROR] [<epoch s>] [...]: ... went quiet ...".
+        line = next(line for line in capfd.readouterr().err.splitlines()
+                    if 'fleet_1/simulator went quiet' in line)
+        detected_s = float(line.split('[')[2].split(']')[0]) - killed
+        # Fleet 1's three episodes were cut short, fleet 0's go on; then all six keep stepping.
+        assert dones.tolist() == [False] * 3 + [True] * 3
+        assert all(infos[i]['cut_short'] == f'{ros_namespace}/fleet_1/simulator'
+                   for i in range(3, 6))
+        assert all('cut_short' not in infos[i] for i in range(3))
+        new = vec.links[1].peers.processes['simulator']
+        assert new.pid != old.pid and new.poll() is None
+        for k in range(20):
+            obs, _, dones, infos = vec.step(hover_actions(6, k))
+            assert not any('cut_short' in info for info in infos)
+    finally:
+        vec.close()
+    print(f'\nfleet simulator 2 of 2 (restart): killed -> named in {detected_s:.3f} s')
+    assert detected_s < 2.0
+
+
+@pytest.mark.slow
+def test_ppo_over_two_fleets_of_two_learns_what_four_in_process_envs_learn(ros_env, tmp_path):
+    import json
+
+    from stable_baselines3 import PPO
+
+    from quad_rl.ros.lockstep_env import graph_vec_env
+    from quad_rl.train_config import TrainConfig
+    from quad_rl.training import train
+    runs = {}
+    for graph, fleet in (('in-process', 0), ('composed', 2)):
+        cfg = TrainConfig(graph=graph, fleet_size=fleet, n_envs=4, total_timesteps=1024,
+                          task={'episode_s': 2.0}, eval_seeds=[10000, 10001],
+                          checkpoint_every_steps=1024,
+                          hyperparameters={'n_steps': 128, 'batch_size': 64})
+        cfg.validate()
+        runs[graph] = train(cfg, tmp_path / graph, progress=False,
+                            vec_env_factory=None if graph == 'in-process' else graph_vec_env)
+    evals = [json.loads((run / 'eval.json').read_text())['episodes'] for run in runs.values()]
+    assert [e['distance_last_5s_m'] for e in evals[0]] == [e['distance_last_5s_m']
+                                                           for e in evals[1]]
+    params = [PPO.load(str(run / 'final.zip'), device='cpu').policy.state_dict()
+              for run in runs.values()]
+    assert all((params[0][k] == params[1][k]).all() for k in params[0])
