@@ -20,11 +20,17 @@ from quad_rl.ros.lockstep_env import graph_vec_env
 from quad_rl.train_config import TrainConfig, load_train_config
 from quad_rl.training import in_process_env, in_process_vec_env, train
 
-# (label, graph or 'subprocess' for in-process envs in SubprocVecEnv worker processes, envs)
-CASES = [('in process', 'in-process', 1), ('in process, SubprocVecEnv', 'subprocess', 2),
-         ('composed', 'composed', 1), ('composed', 'composed', 4),
-         ('processes', 'processes', 1), ('processes', 'processes', 2),
-         ('processes', 'processes', 4)]
+# (label, graph or 'subprocess' for in-process envs in SubprocVecEnv worker processes, envs,
+# vehicles per fleet: 0 for one node set per env)
+CASES = [('in process', 'in-process', 1, 0), ('in process, SubprocVecEnv', 'subprocess', 2, 0),
+         ('composed', 'composed', 1, 0), ('composed', 'composed', 4, 0),
+         ('processes', 'processes', 1, 0), ('processes', 'processes', 2, 0),
+         ('processes', 'processes', 4, 0)]
+# The fleet layouts against in-process envs of the same vehicle counts.
+FLEET_CASES = ([('in process', 'in-process', n, 0) for n in (4, 8, 16, 32)]
+               + [('in process, SubprocVecEnv', 'subprocess', n, 0) for n in (4, 8, 16)]
+               + [(mode, mode, f * k, k) for mode in ('composed', 'processes')
+                  for f in (1, 2) for k in (1, 4, 8, 16)])
 RECIPES = ('env', 'ppo defaults', 'ppo shipped')
 
 
@@ -41,69 +47,113 @@ def vec_env_factory(kind: str):
     return graph_vec_env
 
 
-def recipe_config(recipe: str, kind: str, n: int, steps: int) -> TrainConfig:
+def tree_cpu_s(root: int | None = None) -> float:
+    """CPU seconds (user and system) used so far by process ``root`` (default this one) and
+    every live descendant of it, from /proc."""
+    root = os.getpid() if root is None else root
+    tick = os.sysconf('SC_CLK_TCK')
+    parent, cpu = {}, {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            fields = Path(f'/proc/{entry}/stat').read_text().rsplit(')', 1)[1].split()
+        except OSError:  # it just exited
+            continue
+        parent[int(entry)], cpu[int(entry)] = int(fields[1]), (int(fields[11])
+                                                               + int(fields[12])) / tick
+    total = 0.0
+    for pid, seconds in cpu.items():
+        p = pid
+        while p not in (root, 0, 1) and p in parent:
+            p = parent[p]
+        if p == root:
+            total += seconds
+    return total
+
+
+def recipe_config(recipe: str, kind: str, n: int, steps: int, fleet: int = 0) -> TrainConfig:
     """The shipped recipe (config/train_hover.yaml), or TrainConfig's defaults (SB3's PPO
     hyperparameters), for ``n`` envs of ``kind`` and ``steps`` steps."""
     graph = 'in-process' if kind == 'subprocess' else kind
     base = (load_train_config(config_dir() / 'train_hover.yaml') if recipe == 'ppo shipped'
             else TrainConfig())
     return dataclasses.replace(base, graph=graph, n_envs=n, total_timesteps=steps,
-                               eval_seeds=[10000], checkpoint_every_steps=steps)
+                               eval_seeds=[10000], checkpoint_every_steps=steps,
+                               fleet_size=fleet)
 
 
-def env_rate(kind: str, n: int, steps: int) -> float:
+def env_rate(kind: str, n: int, steps: int, fleet: int = 0, cpu: list | None = None) -> float:
     """Env steps/s of ``n`` envs of ``kind`` under uniformly random actions: episodes end
-    (crash or time limit) and the VecEnv resets them, so resets are in the rate."""
-    cfg = recipe_config('env', kind, n, steps)
+    (crash or time limit) and the VecEnv resets them, so resets are in the rate. Appends
+    the CPU milliseconds per env step of every process of the run to ``cpu``."""
+    cfg = recipe_config('env', kind, n, steps, fleet)
     venv = vec_env_factory(kind)(cfg, None)
     try:
         venv.seed(0)
         venv.reset()
         rng = np.random.default_rng(0)
-        actions = rng.uniform(-1, 1, (steps // n, n, 4)).astype(np.float32)
-        start = time.perf_counter()
+        actions = rng.uniform(-1, 1, (max(1, steps // n), n, 4)).astype(np.float32)
+        cpu_start, start = tree_cpu_s(), time.perf_counter()
         for a in actions:
             venv.step(a)
-        return len(actions) * n / (time.perf_counter() - start)
+        wall, used = time.perf_counter() - start, tree_cpu_s() - cpu_start
+        if cpu is not None:
+            cpu.append(1e3 * used / (len(actions) * n))
+        return len(actions) * n / wall
     finally:
         venv.close()
 
 
-def ppo_rate(recipe: str, kind: str, n: int, steps: int) -> float:
+def ppo_rate(recipe: str, kind: str, n: int, steps: int, fleet: int = 0) -> float:
     """PPO training steps/s (rollouts and updates; the evaluation at the end not counted)."""
     with tempfile.TemporaryDirectory() as tmp:
-        run = train(recipe_config(recipe, kind, n, steps), Path(tmp), progress=False,
+        run = train(recipe_config(recipe, kind, n, steps, fleet), Path(tmp), progress=False,
                     vec_env_factory=vec_env_factory(kind))
         return json.loads((run / 'eval.json').read_text())['train_steps_per_s']
 
 
 def run_training_benchmarks(env_steps: int = 3000, ppo_steps: int = 8192, rounds: int = 3,
-                            recipes=RECIPES) -> dict:
+                            recipes=RECIPES, fleets: bool = False) -> dict:
     """Print (as a Markdown table, with the load average) and return the medians of every
-    case and recipe; ratios are to the first case, one in-process env."""
+    case and recipe; ratios are to the first case, one in-process env. With ``fleets``, the
+    fleet layouts and the in-process envs of the same vehicle counts too, and the CPU
+    milliseconds per env step summed over every process of the run."""
     apply_ros_environment()
-    cases = []
+    table = CASES + (FLEET_CASES if fleets else [])
+    cases, cpu = [], {}
     for recipe in recipes:
-        for label, kind, n in CASES:
+        for label, kind, n, k in table:
+            key = (recipe, label, n, k)
             if recipe == 'env':
-                def case(kind=kind, n=n):
-                    return env_rate(kind, n, env_steps)
+                cpu[key] = []
+
+                def case(kind=kind, n=n, k=k, key=key):
+                    return env_rate(kind, n, env_steps, k, cpu[key])
             else:
-                def case(recipe=recipe, kind=kind, n=n):
-                    return ppo_rate(recipe, kind, n, ppo_steps)
-            cases.append(((recipe, label, n), case))
+                def case(recipe=recipe, kind=kind, n=n, k=k):
+                    return ppo_rate(recipe, kind, n, ppo_steps, k)
+            cases.append((key, case))
     load_before = os.getloadavg()
     medians = interleaved_medians(cases, rounds)
     load_after = os.getloadavg()
     print(f'load average {load_before[0]:.2f} before, {load_after[0]:.2f} after; '
           f'{rounds} interleaved rounds, medians; env {env_steps} steps, PPO {ppo_steps}')
-    print('| case | envs | ' + ' | '.join(f'{r} steps/s | ratio' for r in recipes) + ' |')
-    print('|---|---:|' + '---:|---:|' * len(recipes))
-    for label, _, n in CASES:
+    with_cpu = 'env' in recipes
+    print('| case | envs | fleets x K | ' + ' | '.join(f'{r} steps/s | ratio' for r in recipes)
+          + (' | CPU ms / env step | CPU ratio' if with_cpu else '') + ' |')
+    print('|---|---:|---:|' + '---:|---:|' * (len(recipes) + with_cpu))
+    first = table[0]
+    for label, _, n, k in table:
         cells = []
         for recipe in recipes:
-            rate = medians[(recipe, label, n)][0]
-            reference = medians[(recipe, CASES[0][0], CASES[0][2])][0]
+            rate = medians[(recipe, label, n, k)][0]
+            reference = medians[(recipe,) + first[:1] + first[2:]][0]
             cells += [f'{rate:.0f}', f'{rate / reference:.2f}']
-        print(f'| {label} | {n} | ' + ' | '.join(cells) + ' |')
+        if with_cpu:
+            ms = float(np.median(cpu[('env', label, n, k)]))
+            ref_ms = float(np.median(cpu[('env',) + first[:1] + first[2:]]))
+            cells += [f'{ms:.2f}', f'{ms / ref_ms:.2f}']
+        layout = f'{n // k} x {k}' if k else '-'
+        print(f'| {label} | {n} | {layout} | ' + ' | '.join(cells) + ' |')
     return medians
