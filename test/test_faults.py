@@ -313,3 +313,128 @@ def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path)
         assert 'the answers of the reset services' in quiet_lines(err)[0], err
     starts = [e['start_ns'] for e in episodes]
     assert starts == sorted(starts) and len({e['episode'] for e in episodes}) == len(episodes)
+
+
+def interrupt_mid_step(env: dict, namespace: str, logs, target: str, sig: int,
+                       delay_s: float) -> tuple[int, str]:
+    """Fly the PID over simulator, disturbance and reward processes (a controller on many
+    episodes, as a new user would), then ``sig`` to ``target`` ``delay_s`` after the states
+    flow; returns its exit status and what it printed."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from quad_rl.processes import start_node_process
+    from quad_rl.ros.protocol import LOOP_QOS
+    # 100 physics ticks per control step: the simulator is inside its step callback most of
+    # the time, so that is where the signal lands.
+    rate = {'pyb_freq_hz': 3000, 'ctrl_freq_hz': 30}
+    args = {'simulator': dict(rate, wait_for_disturbance=True, odom_subscribers=4),
+            'disturbance': rate, 'reward': {},
+            'controller': dict(rate, episodes=100000, reset_reward=True, reset_disturbance=True)}
+    procs = {name: start_node_process([str(node_executable(name))] + params_args(
+        overrides=values, namespace=namespace), env, logs / target / name)
+        for name, values in args.items()}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node('watch', namespace=namespace, context=context)
+    seen = []
+    node.create_subscription(Odometry, 'odom', lambda m: seen.append(1), LOOP_QOS, raw=True)
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 30
+        while len(seen) < 30 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert len(seen) >= 30, f'the graph did not fly ({len(seen)} states)'
+        until = time.monotonic() + delay_s
+        while time.monotonic() < until:
+            executor.spin_once(timeout_sec=0.01)
+        procs[target].send_signal(sig)
+        status = procs[target].wait(timeout=10)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for proc in procs.values():
+            stop(proc)
+    return status, (logs / target / target / f'{target}.log').read_text(errors='replace')
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('target, sig', [
+    ('simulator', signal.SIGINT), ('simulator', signal.SIGTERM), ('simulator', signal.SIGINT),
+    ('reward', signal.SIGINT), ('disturbance', signal.SIGTERM), ('controller', signal.SIGINT)],
+    ids=['simulator-INT', 'simulator-TERM', 'simulator-INT-again', 'reward-INT',
+         'disturbance-TERM', 'controller-INT'])
+def test_a_node_interrupted_while_it_steps_ends_quietly(ros_env, ros_namespace, tmp_path,
+                                                        target, sig):
+    # rclpy's own handler shut the context down under a callback that was publishing, which
+    # the executor logged as FATAL with a traceback (3 of 6 stops of a stepping simulator).
+    # The random moment lands anywhere in the step: inside a callback or between them.
+    delay = float(np.random.default_rng().uniform(0.05, 0.6))
+    status, log = interrupt_mid_step(ros_env, ros_namespace, tmp_path, target, sig, delay)
+    bad = [line for line in log.splitlines() if 'FATAL' in line or 'Traceback' in line
+           or 'Error' in line]
+    assert status == 0 and not bad, f'status {status} after {delay:.2f} s: {bad}\n{log[-2000:]}'
+
+
+@pytest.mark.slow
+def test_a_subscriber_count_not_reached_is_a_warning_that_names_it(ros_env, ros_namespace,
+                                                                   tmp_path):
+    from quad_rl.processes import start_node_process
+    # The controller subscribes to odom; the simulator waits for three.
+    sim = start_node_process([str(node_executable('simulator'))] + params_args(
+        overrides={'odom_subscribers': 3}, namespace=ros_namespace), ros_env, tmp_path)
+    try:
+        controller = subprocess.run(
+            [str(node_executable('controller'))] + params_args(
+                overrides={'episodes': 1, 'episode_steps': 5}, namespace=ros_namespace),
+            env=ros_env, capture_output=True, text=True, timeout=60)
+    finally:
+        stop(sim)
+    assert controller.returncode == 0, controller.stderr
+    log = (tmp_path / 'simulator.log').read_text()
+    warned = [line for line in log.splitlines() if 'subscribers matched' in line]
+    assert len(warned) == 1 and f'{ros_namespace}/odom has 1 of 3' in warned[0], log
+
+
+BUSY_NODE = '''
+import os, signal, sys, time
+from rclpy.node import Node
+from std_msgs.msg import String
+from quad_rl.ros.runtime import run_node
+
+
+class Busy(Node):
+    """Signals itself inside its own callback, then publishes: where a stepping simulator is
+    when Ctrl-C lands."""
+
+    def __init__(self):
+        super().__init__('busy')
+        self.pub = self.create_publisher(String, 'out', 10)
+        self.calls = 0
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        self.calls += 1
+        if self.calls == 3:
+            os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+            time.sleep(0.05)  # the handler has run by now
+        self.pub.publish(String(data='x'))
+
+
+sys.exit(run_node(Busy, sys.argv[:1]))
+'''
+
+
+@pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
+def test_a_signal_inside_a_callback_lets_it_finish_and_ends_the_node_quietly(ros_env, tmp_path,
+                                                                            sig):
+    script = tmp_path / 'busy.py'
+    script.write_text(BUSY_NODE)
+    import sys
+    done = subprocess.run([sys.executable, str(script), sig], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    out = done.stdout + done.stderr
+    assert done.returncode == 0 and 'FATAL' not in out and 'Traceback' not in out, out

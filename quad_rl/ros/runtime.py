@@ -3,12 +3,14 @@ docs/design.md §6), with a one-line error and exit status 2 for a bad parameter
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
 from quad_rl.config import ConfigError
 from quad_rl.ros.params import warn_unmatched_sections
 
@@ -61,16 +63,36 @@ def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
     return True
 
 
+def stop_on_signals():
+    """Make SIGINT and SIGTERM only ask this process to stop, and return the predicate that
+    says whether one did: the loop that spins the node looks at it between slices, so a
+    callback in progress (a simulator publishing its state) finishes before the node and its
+    context go. rclpy's own handler would shut the context down under that callback, which
+    then fails in publish() and is logged as FATAL with a traceback. A second signal while
+    stopping raises KeyboardInterrupt, for a node that would not stop."""
+    asked: list[int] = []
+
+    def handler(signum, frame) -> None:
+        if asked:
+            raise KeyboardInterrupt
+        asked.append(signum)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return lambda: bool(asked)
+
+
 def run_node(factory, args=None, serve=None) -> int:
-    """Make the node and spin it (``serve(node)`` instead where given) until it is done or
-    interrupted; a bad parameter is one error line and status 2. An interrupt at any point,
-    even while the node is still being made (its ready line just written), ends it quietly."""
-    rclpy.init(args=args)
+    """Make the node and spin it (``serve(node, stop)`` instead where given: it must return
+    once ``stop()`` is true) until it is done or asked to stop by SIGINT or SIGTERM; a bad
+    parameter is one error line and status 2. A signal at any point, even while the node is
+    still being made (its ready line just written), ends it quietly with status 0."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = stop_on_signals()
     node, status = None, 0
     try:
         node = factory()
         warn_unmatched_sections(node, list(sys.argv if args is None else args))
-        (serve or (lambda n: spin([n])))(node)
+        (serve or (lambda n, stop: spin([n], stop=stop)))(node, stop)
         status = getattr(node, 'exit_status', 0)
     except ConfigError as exc:
         rclpy.logging.get_logger('quad_rl').error(str(exc))
@@ -102,8 +124,21 @@ def wait_for_known_subscribers(node, publishers, timeout_s: float = 2.0,
     meanwhile never reaches it."""
     at_least = at_least or {}
 
-    def matched() -> bool:
-        return all(pub.get_subscription_count() >= max(node.count_subscribers(pub.topic_name),
-                                                       at_least.get(pub, 0))
-                   for pub in publishers)
-    return wait_until(matched, timeout_s)
+    def short() -> list[tuple[str, int, int]]:
+        """(topic, matched, wanted) of each publisher still short of what it waits for."""
+        out = []
+        for pub in publishers:
+            wanted = max(node.count_subscribers(pub.topic_name), at_least.get(pub, 0))
+            if pub.get_subscription_count() < wanted:
+                out.append((pub.topic_name, pub.get_subscription_count(), wanted))
+        return out
+    if wait_until(lambda: not short(), timeout_s):
+        return True
+    missing = short()
+    if missing:  # a subscriber may have come in the last moment
+        node.get_logger().warning(
+            f'after {timeout_s:g} s ' + ', '.join(f'{topic} has {n} of {wanted} subscribers'
+                                                  for topic, n, wanted in missing)
+            + ' matched: going on without the others (what they miss of this episode is lost '
+            'to them)')
+    return not missing

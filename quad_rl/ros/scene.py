@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import signal
 import time
 
 from rclpy.executors import SingleThreadedExecutor
@@ -86,19 +85,15 @@ def x_onto(u) -> tuple[float, float, float, float]:
     return x / scale, y / scale, z / scale, w / scale
 
 
-def serve_sampled(node, after_round=None) -> None:
+def serve_sampled(node, stop, after_round=None) -> None:
     """``node.cfg.rate_hz`` times a second, run the callback of each of ``node.subs`` that
-    holds a message (its newest), then ``after_round()``, then sleep; until SIGINT or
-    SIGTERM, which only ask the loop to stop (a KeyboardInterrupt raised wherever the signal
-    lands, rclpy's executor or a finally block, could end the process in a traceback)."""
-    stopping = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopping.append(True))
+    holds a message (its newest), then ``after_round()``, then sleep; until ``stop()``
+    (runtime.run_node: SIGINT or SIGTERM only ask the loop to stop)."""
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     period = 1.0 / node.cfg.rate_hz
     try:
-        while node.context.ok() and not stopping:
+        while node.context.ok() and not stop():
             started = time.monotonic()
             for _ in node.subs:
                 executor.spin_once(timeout_sec=0.0)

@@ -91,8 +91,8 @@ class MarkersNode(Node):
         return out
 
 
-def serve(node: MarkersNode) -> None:
-    serve_sampled(node, after_round=node.publish_new)
+def serve(node: MarkersNode, stop) -> None:
+    serve_sampled(node, stop, after_round=node.publish_new)
 
 
 def main(args=None):
