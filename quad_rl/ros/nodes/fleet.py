@@ -213,7 +213,7 @@ class FleetSimulatorNode(Node):
             if any(d is None or d[0] != t for d, t in zip(self._disturbance, self._state_ns)):
                 return
             for sim, (_, force, torque, wind) in zip(self.sims, self._disturbance):
-                pass
+                sim.set_disturbance(force_n=force, torque_nm=torque, wind_mps=wind)
         commands, self._command = self._command, None
         states = [sim.advance(c) for sim, c in zip(self.sims, commands)]
         self._tick += self.cfg.substeps
@@ -346,7 +346,7 @@ class FleetDisturbanceNode(DisturbanceNode):
             return answer_reset(self, response, exc)
         for v, seed, episode in zip(values['vehicles'], values['seed'], values['episode']):
             self.models[v].reset(episode_seed(seed, episode))
-            pass
+            self._steps[v] = 0
         wait_for_known_subscribers(self, (self._pub,))
         return answer_reset(self, response)
 
