@@ -41,6 +41,7 @@
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>  <!-- quad-rl view -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>python3-flake8</test_depend>
   <test_depend>python3-mcap-ros2-support-pip</test_depend>
   <test_depend>python3-statsmodels-pip</test_depend>

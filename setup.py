@@ -21,7 +21,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
     install_requires=['setuptools'],
-    extras_require={'test': ['pytest'], 'ray': ['ray==2.60.0']},
+    extras_require={'test': ['pytest', 'pytest-xdist'], 'ray': ['ray==2.60.0']},
     zip_safe=True,
     maintainer='quad_rl developers',
     maintainer_email='dev@quad-rl.invalid',

@@ -12,6 +12,15 @@ from quad_rl.processes import ros_environment
 from ros_domains import lease_domain
 
 
+def pytest_collection_modifyitems(items):
+    """Under pytest-xdist (tools/test.sh runs two workers) the tests of namespace hosts run on
+    one worker, one after another: each makes a bridge and three hosts and may start a Ray
+    cluster; the rest hold their own ROS domain and need no grouping."""
+    for item in items:
+        if 'hosts' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.xdist_group('hosts'))
+
+
 @pytest.fixture
 def ros_env(monkeypatch):
     """A ROS_DOMAIN_ID of this test's own (lease_domain) with LOCALHOST discovery, set in this
