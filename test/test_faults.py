@@ -429,8 +429,8 @@ sys.exit(run_node(Busy, sys.argv[:1]))
 
 
 @pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
-def test_a_signal_inside_a_callback_lets_it_finish_and_ends_the_node_quietly(ros_env, tmp_path,
-                                                                            sig):
+def test_a_signal_inside_a_callback_lets_it_finish_and_ends_the_node_quietly(
+        ros_env, tmp_path, sig):
     script = tmp_path / 'busy.py'
     script.write_text(BUSY_NODE)
     import sys
