@@ -438,3 +438,36 @@ def test_a_signal_inside_a_callback_lets_it_finish_and_ends_the_node_quietly(
                           text=True, timeout=60)
     out = done.stdout + done.stderr
     assert done.returncode == 0 and 'FATAL' not in out and 'Traceback' not in out, out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', ['reward', 'simulator'])
+def test_a_frozen_node_is_named_and_under_wait_the_run_goes_on_once_it_is_thawed(
+        ros_env, ros_namespace, tmp_path, name):
+    # SIGSTOP for longer than step_timeout_s: the process is alive (no exit to poll), so only
+    # the probe can tell; after SIGCONT it answers again, and its backlog (the states and
+    # commands queued while it was frozen) must not step the new episode.
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
+    actions = small_actions(5)
+    env = LockstepHoverEnv(TASK, mode='processes', namespace=ros_namespace,
+                           log_dir=tmp_path / 'logs', on_node_loss='wait', node_wait_s=20.0)
+    try:
+        env.reset(seed=3)
+        for _ in range(5):
+            env.step(next(actions))
+        pid = env.peer_processes[name].pid
+        os.kill(pid, signal.SIGSTOP)
+        frozen = time.monotonic()
+        try:
+            _, info, truncated = step_until_done(env, actions)
+            detected_s = time.monotonic() - frozen
+            assert truncated and info['cut_short'] == f'{ros_namespace}/{name}'
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        env.reset()
+        steps, _, _ = step_until_done(env, actions, limit=20)
+        assert steps == 20 and env.peer_processes[name].pid == pid  # the same process
+    finally:
+        env.close()
+    print(f'\n{name} (SIGSTOP, wait): frozen -> named in {detected_s:.3f} s')
+    assert detected_s < 2.0
