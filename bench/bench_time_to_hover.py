@@ -5,6 +5,7 @@ after the other, and plots distance against training wall-clock for both (evalua
 out of the clock). Writes runs/time_to_hover/ and docs/time_to_hover.png.
 
     nice -n 5 python bench/bench_time_to_hover.py [--graphs processes in-process]
+                                                  [--fleet-size K]
 
 after ``source tools/setup.sh``; nothing else should run beside it."""
 
@@ -24,15 +25,20 @@ from quad_rl.train_config import load_train_config
 from quad_rl.training import train
 
 
-def run(graph: str, out: Path) -> tuple[Path, float, tuple[float, float]]:
-    """(run folder, wall s in all, load average before and after) of one training run."""
+def run(graph: str, out: Path, fleet: int = 0) -> tuple[Path, float, tuple[float, float]]:
+    """(run folder, wall s in all, load average before and after) of one training run; over
+    the graph, fleets of ``fleet`` vehicles when it is not 0."""
     cfg = dataclasses.replace(load_train_config(config_dir() / 'train_hover.yaml'),
-                              graph=graph)
+                              graph=graph, fleet_size=0 if graph == 'in-process' else fleet)
     load = os.getloadavg()[0]
     started = time.monotonic()
-    run_dir = train(cfg, out / graph, vec_env_factory=None if graph == 'in-process'
-                    else graph_vec_env)
+    run_dir = train(cfg, out / label(graph, fleet), vec_env_factory=None
+                    if graph == 'in-process' else graph_vec_env)
     return run_dir, time.monotonic() - started, (load, os.getloadavg()[0])
+
+
+def label(graph: str, fleet: int) -> str:
+    return f'{graph}, fleets of {fleet}' if fleet and graph != 'in-process' else graph
 
 
 def plot(runs: dict, path: Path, stop_m: float) -> None:
@@ -60,15 +66,18 @@ if __name__ == '__main__':
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--graphs', nargs='+', default=['processes', 'in-process'],
                         choices=['processes', 'composed', 'in-process'])
+    parser.add_argument('--fleet-size', type=int, default=0,
+                        help='over the graph, fleets of K vehicles (0: one node set per env)')
     parser.add_argument('--out', default='runs/time_to_hover')
     parser.add_argument('--png', default='docs/time_to_hover.png')
     args = parser.parse_args()
     apply_ros_environment()
     runs = {}
     for graph in args.graphs:
-        runs[graph] = run_dir, wall, load = run(graph, Path(args.out))
+        name = label(graph, args.fleet_size)
+        runs[name] = run_dir, wall, load = run(graph, Path(args.out), args.fleet_size)
         evals = np.genfromtxt(run_dir / 'evals.csv', delimiter=',', names=True, ndmin=1)
-        print(f'{graph}: {int(evals["timesteps"][-1])} steps, {evals["train_wall_s"][-1]:.0f} s '
+        print(f'{name}: {int(evals["timesteps"][-1])} steps, {evals["train_wall_s"][-1]:.0f} s '
               f'of training ({wall:.0f} s wall in all), last evaluation '
               f'{evals["mean_distance_last_5s_m"][-1]:.4f} m, {int(evals["crashes"][-1])} '
               f'crashes; load average {load[0]:.2f} before, {load[1]:.2f} after')
