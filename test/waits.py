@@ -23,10 +23,13 @@ def wait_for(condition, timeout_s: float, what: str, detail=None) -> None:
 def recorded_counts(folder: Path) -> Counter:
     """Messages per topic in the complete chunks of a bag that may still be being recorded:
     what the recorder has received and flushed so far (every ``flush_period_s``). mcap's
-    stream reader yields each complete record and stops at the one being written."""
+    stream reader yields each complete record and stops at the one being written, which may
+    also show as a chunk whose bytes are there only in part (a zstd frame cut short: seen
+    once under load)."""
     from mcap.exceptions import EndOfFile
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
+    from zstandard import ZstdError
     counts = Counter()
     for path in sorted(Path(folder).glob('*.mcap')):
         topics = {}  # channel ids are per file
@@ -37,6 +40,6 @@ def recorded_counts(folder: Path) -> Counter:
                         topics[record.id] = record.topic
                     elif isinstance(record, Message):
                         counts[topics[record.channel_id]] += 1
-            except (EndOfFile, struct.error):
+            except (EndOfFile, struct.error, ZstdError):
                 pass
     return counts

@@ -5,6 +5,7 @@ made from bag time, like ``ros2 bag play --clock`` (``ros2 run quad_rl replay <b
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 import time
@@ -134,8 +135,16 @@ def main(argv=None, prog: str = 'replay') -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
 
+    from rclpy.signals import SignalHandlerOptions
+
     from quad_rl.ros.runtime import interrupted
-    rclpy.init(args=argv)
+    # Ctrl-C and SIGTERM raise KeyboardInterrupt in this thread, which then shuts the spinner
+    # and the context down in order: rclpy's own handler shut the context down at once under
+    # the spinner thread, and an interrupt 0.05 s into the replay once ended it in a
+    # segmentation fault (under load, test_bags.py).
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = Node('replay')
     # Spun beside the replay, so that its parameter services (ros2 param get /replay ...)
     # answer while it publishes.
