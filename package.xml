@@ -46,6 +46,7 @@
   <test_depend>python3-mcap-ros2-support-pip</test_depend>
   <test_depend>python3-statsmodels-pip</test_depend>
   <test_depend>python3-tensorboard-pip</test_depend>
+  <test_depend>python3-zstandard</test_depend>  <!-- test/waits.py: a chunk being written -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -19,7 +19,7 @@ KEYS = {
     'mcap': 'python3-mcap-pip', 'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'statsmodels': 'python3-statsmodels-pip', 'ray': 'python3-ray-pip',
     'onnxruntime': 'python3-onnxruntime-pip', 'foxglove': 'python3-foxglove-sdk-pip',
-    'tensorboard': 'python3-tensorboard-pip',
+    'tensorboard': 'python3-tensorboard-pip', 'zstandard': 'python3-zstandard',
     'pytest': 'python3-pytest',
     'flake8': 'python3-flake8',
 }
