@@ -12,13 +12,25 @@ from quad_rl.processes import ros_environment
 from ros_domains import lease_domain
 
 
+# Module- or class-scoped fixtures that cost seconds to make: a tiny search, a trained
+# policy, a node set in processes, written bags. A worker makes its own copy of each it
+# needs, so the tests that share one run on one worker.
+SHARED_FIXTURES = {'searched', 'ppo_run', 'graph', 'shared_node', 'bags', 'dryden_series',
+                   'trajectories'}
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist's, which reads the groups
 def pytest_collection_modifyitems(items):
     """Under pytest-xdist (tools/test.sh runs two workers) the tests of namespace hosts run on
     one worker, one after another: each makes a bridge and three hosts and may start a Ray
-    cluster; the rest hold their own ROS domain and need no grouping."""
+    cluster; so do the tests of a module that share one of its SHARED_FIXTURES. The rest
+    hold their own ROS domain and need no grouping."""
     for item in items:
-        if 'hosts' in getattr(item, 'fixturenames', ()):
+        names = set(getattr(item, 'fixturenames', ()))
+        if 'hosts' in names:
             item.add_marker(pytest.mark.xdist_group('hosts'))
+        elif names & SHARED_FIXTURES:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture

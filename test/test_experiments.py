@@ -317,13 +317,14 @@ def _check_outputs(directory: Path, rows: int) -> None:
 # fig7_12_disturbances runs what fig13_wind runs (the three algorithms, training noise, several
 # evaluation conditions) at four times the runs; its grid is checked above without training.
 @pytest.mark.slow
-@pytest.mark.parametrize('name, rows', [('fig4_single_pid', 6), ('fig13_wind', 18)])
-def test_each_study_runs_end_to_end_at_its_tiny_budget(ros_env, name, rows, tmp_path):
-    proc = _experiment([name, '--budget', 'tiny', '--out', str(tmp_path)], env=ros_env)
+def test_a_shipped_study_runs_end_to_end_at_its_tiny_budget(ros_env, tmp_path):
+    # One study: the three algorithms, two rewards and evaluation conditions beyond still air
+    # (18 rows: 3 x 2 x 3); every study's grid is checked above without training.
+    proc = _experiment(['fig13_wind', '--budget', 'tiny', '--out', str(tmp_path)], env=ros_env)
     out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, out[-3000:]
-    directory = tmp_path / name / 'tiny'
-    _check_outputs(directory, rows)
+    directory = tmp_path / 'fig13_wind' / 'tiny'
+    _check_outputs(directory, 18)
     for result in directory.glob('runs/*/seed_0/result.json'):
         summary = json.loads(result.read_text())
         for condition in summary['conditions'].values():

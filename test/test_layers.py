@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tools'))
@@ -25,15 +24,23 @@ def test_the_core_is_most_of_the_package_and_the_ros_side_is_one_folder():
     assert not set(CORE) & set(ros_side)
 
 
-@pytest.mark.parametrize('module', CORE)
-def test_importing_a_core_module_loads_no_ros(module):
-    code = (f'import sys, importlib; importlib.import_module({module!r}); '
-            "ros = sorted(m for m in sys.modules if m.split('.')[0] in "
-            f'{check_imports.ROS_ROOTS!r} or m.startswith("quad_rl.ros")); '
-            'print(ros); sys.exit(1 if ros else 0)')
+def test_importing_a_core_module_loads_no_ros():
+    # One interpreter imports the core modules one after another and looks after each: while
+    # none has loaded ROS, whatever ROS module appears next came with this import (the
+    # module, or one it imports), so the first to load it is named; one process per module
+    # cost 24 s of the suite.
+    code = ('import importlib, json, sys\n'
+            f'for module in {CORE!r}:\n'
+            '    importlib.import_module(module)\n'
+            "    ros = sorted(m for m in sys.modules if m.split('.')[0] in "
+            f'{check_imports.ROS_ROOTS!r} or m.startswith("quad_rl.ros"))\n'
+            '    if ros:\n'
+            '        print(json.dumps([module, ros]))\n'
+            '        sys.exit(1)\n')
     proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 0, f'{module} loads {proc.stdout.strip()} {proc.stderr[-2000:]}'
+                          text=True, timeout=300)
+    assert proc.returncode == 0, f'{proc.stdout.strip()} {proc.stderr[-2000:]}'
+    assert len(CORE) > 40
 
 
 def test_no_core_module_imports_ros_even_inside_a_function():

@@ -74,7 +74,8 @@ def test_markers_show_each_namespace_at_its_state(ros_env, rclpy_context, ros_na
                 msg = WrenchStamped()
                 msg.header.stamp, msg.header.frame_id = ns_to_stamp(stamp), world
                 msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = force
-                wrench.publish(msg)
+                if (ns.lstrip('/'), 0) in shown():  # states first: no force is known yet
+                    wrench.publish(msg)
                 poses[ns.lstrip('/'), stamp] = pose_at(ns[-1], k)
                 odom.publish(encoder.encode(stamp, poses[ns.lstrip('/'), stamp], [0.0] * 6))
             executor.spin_once(timeout_sec=0.02)
@@ -85,6 +86,7 @@ def test_markers_show_each_namespace_at_its_state(ros_env, rclpy_context, ros_na
         proc.terminate()
         proc.communicate(timeout=10)
     from scipy.spatial.transform import Rotation
+    arrows = set()  # the namespaces whose force has been shown
     for array in got:
         for m in array.markers:
             ns = '/' + m.ns
@@ -98,14 +100,22 @@ def test_markers_show_each_namespace_at_its_state(ros_env, rclpy_context, ros_na
                 assert m.type == Marker.CUBE and np.allclose(at + q, pose)
             elif m.id == 1:
                 assert m.type == Marker.SPHERE and np.allclose(at, target)
-            elif not any(force):
+            elif not any(force) or (m.action == Marker.DELETE and m.ns not in arrows):
+                # no force, or none taken yet: the node samples odom and wrench on their own,
+                # so a state may be shown before the first wrench (seen once under load)
                 assert m.id == 2 and m.action == Marker.DELETE
             else:
-                assert m.id == 2 and m.type == Marker.ARROW and np.allclose(at, pose[:3])
+                arrows.add(m.ns)
+                assert m.id == 2 and m.type == Marker.ARROW and m.action == Marker.ADD
+                assert np.allclose(at, pose[:3])
                 f = np.array(force)
                 assert np.allclose(Rotation.from_quat(q).apply([1.0, 0.0, 0.0]),
                                    f / np.linalg.norm(f))
                 assert m.scale.x == pytest.approx(2.0 * np.linalg.norm(f))
+    # The states of a came before any wrench: its first disturbance marker deletes the arrow.
+    first = next(m for a in got for m in a.markers if m.ns == f'{ros_namespace}/a'.lstrip('/')
+                 and m.id == 2)
+    assert first.action == Marker.DELETE
 
 
 def test_body_frames_are_per_namespace():
