@@ -24,6 +24,12 @@ _LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in
                               '\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029'})
 
 
+FIRST_EVAL_SEED = 10000
+EVAL_SEEDS = range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + 20)
+"""The held-out evaluation starts: evaluation during training, ``quad-rl eval`` and every
+study report on them; nothing is tuned on them (quad_rl.experiments.tuning)."""
+
+
 class ConfigError(ValueError):
     """A bad configuration value; its message is one line naming the field, the value and the
     expected range. A line break in it (a key of a file, which is not repr'd) is escaped."""

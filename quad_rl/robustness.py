@@ -24,9 +24,10 @@ if TYPE_CHECKING:  # the simulator and the learners are imported by what flies, 
     from quad_rl.train_config import TrainConfig
 
 # Start seeds of the table: disjoint from the training envs' seeds (seed + env index, under
-# 1000 in every shipped recipe and study), from the evaluation seeds (10000-10019, which
-# evaluation during training and every study use) and from anything tuned on. A start seed
-# also fixes the episode's disturbance seed (episode_seed of the simulator seed it draws).
+# 1000 in every shipped recipe and study), from the evaluation seeds (config.EVAL_SEEDS,
+# 10000-10019, which evaluation during training and every study use) and from anything
+# tuned on. A start seed also fixes the episode's disturbance seed (episode_seed of the
+# simulator seed it draws).
 FIRST_SEED = 30000
 
 

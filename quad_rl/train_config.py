@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from quad_rl.config import (ConfigError, field, from_mapping, merge, read_yaml_mapping,
+from quad_rl.config import (ConfigError, EVAL_SEEDS, field, from_mapping, merge, read_yaml_mapping,
                             require, require_int)
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
@@ -49,7 +49,7 @@ class TrainConfig:
                                      'action + 3) for each of buffer_size transitions, filled '
                                      'or not; 124 MB for the SAC recipe (1 000 000 x 12 + 12 '
                                      '+ 4 + 3 floats).')
-    eval_seeds: list = field(list(range(10000, 10020)), 'Held-out evaluation seeds.')
+    eval_seeds: list = field(list(EVAL_SEEDS), 'Held-out evaluation seeds.')
     eval_every_steps: int = field(0, 'Evaluate the policy in process on eval_seeds every this '
                                   'many steps (0 = only at the end); a row of evals.csv each.')
     stop_distance_m: float = field(0.0, 'With eval_every_steps: stop training at the first '

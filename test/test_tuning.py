@@ -17,10 +17,9 @@ import pytest
 import yaml
 
 from quad_rl import robustness
-from quad_rl.config import ConfigError, merge
+from quad_rl.config import ConfigError, FIRST_EVAL_SEED, merge
 from quad_rl.experiments import tuning
 from quad_rl.experiments.jobs import write_job
-from quad_rl.experiments.plan import FIRST_EVAL_SEED
 from quad_rl.experiments.tune_cli import main as tune_main
 from quad_rl.paths import config_dir
 from quad_rl.train_config import TrainConfig, load_train_config

@@ -8,13 +8,13 @@ import dataclasses
 import itertools
 from pathlib import Path
 
-from quad_rl.config import ConfigError, field, from_mapping, merge, read_yaml_mapping, require
+from quad_rl.config import (ConfigError, FIRST_EVAL_SEED, field, from_mapping, merge,
+                            read_yaml_mapping, require)
 from quad_rl.disturbance_params import parse_ros_parameters
 from quad_rl.disturbances import build_disturbance
 from quad_rl.paths import config_dir
 from quad_rl.train_config import TrainConfig
 
-FIRST_EVAL_SEED = 10000
 MAX_SEEDS = 1000
 MAX_EVAL_EPISODES = 10000
 

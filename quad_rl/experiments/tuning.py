@@ -34,18 +34,17 @@ from typing import Any
 
 import yaml
 
-from quad_rl.config import (ConfigError, field, first_line, from_mapping, merge,
+from quad_rl.config import (ConfigError, EVAL_SEEDS, field, first_line, from_mapping, merge,
                             read_yaml_mapping, require, require_int)
-from quad_rl.experiments.plan import FIRST_EVAL_SEED
 from quad_rl.files import write_atomically, write_csv
 from quad_rl.paths import config_dir
 from quad_rl.train_config import TrainConfig
 
 # Starts that something reports on, which a search must never see: every study's evaluation
-# and evaluation during training (FIRST_EVAL_SEED on, 20 in every shipped study and recipe),
+# and evaluation during training (EVAL_SEEDS, in every shipped study and recipe),
 # and the robustness table's (quad_rl.robustness.FIRST_SEED, 20 by default).
 ROBUSTNESS_FIRST_SEED = 30000  # quad_rl.robustness.FIRST_SEED (checked by the tests)
-REPORTED_STARTS = {"the studies' evaluation starts": range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + 20),
+REPORTED_STARTS = {"the studies' evaluation starts": EVAL_SEEDS,
                    "the robustness table's starts": range(ROBUSTNESS_FIRST_SEED,
                                                           ROBUSTNESS_FIRST_SEED + 20)}
 # The training seeds of the studies and shipped recipes (seed + env index, all under 1000):

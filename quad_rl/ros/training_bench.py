@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_rl.config import FIRST_EVAL_SEED
 from quad_rl.paths import config_dir
 from quad_rl.processes import apply_ros_environment
 from quad_rl.ros.bench import interleaved_medians
@@ -79,7 +80,7 @@ def recipe_config(recipe: str, kind: str, n: int, steps: int, fleet: int = 0) ->
     base = (load_train_config(config_dir() / 'train_hover.yaml') if recipe == 'ppo shipped'
             else TrainConfig())
     return dataclasses.replace(base, graph=graph, n_envs=n, total_timesteps=steps,
-                               eval_seeds=[10000], checkpoint_every_steps=steps,
+                               eval_seeds=[FIRST_EVAL_SEED], checkpoint_every_steps=steps,
                                fleet_size=fleet)
 
 
