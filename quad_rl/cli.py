@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.config import (ConfigError, load_ros_yaml, merge, read_ros_value, require,
-                            split_params)
+from quad_rl.config import (ConfigError, FIRST_EVAL_SEED, first_line, load_ros_yaml, merge,
+                            read_ros_value, require, split_params)
 from quad_rl.pretrained import POLICIES as PRETRAINED
 
 
@@ -195,11 +195,22 @@ def train_config(args):
                              overrides, args.ros_params), {}
 
 
+def bag_name(run_dir: Path) -> str:
+    """The run's bag: its own name, and for each resume of it the next free ``<name>_<k>``
+    (a bag is never overwritten, and the one before the resume stays as it was)."""
+    name, k = run_dir.name, 0
+    while (run_dir / 'bags' / name).exists():
+        k += 1
+        name = f'{run_dir.name}_{k}'
+    return name
+
+
 def _train(args) -> int:
     from quad_rl.processes import NodeLost, apply_ros_environment
     from quad_rl.train_config import record_resume, warm_start_source
     from quad_rl.training import request_stop, run_dir_for, train
 
+    started, cpu_before = time.monotonic(), os.times()
     cfg, changes = train_config(args)
     if not args.resume:
         warm_start_source(cfg)  # a bad init_from is one line before a run folder or bag exists
@@ -228,8 +239,8 @@ def _train(args) -> int:
         from quad_rl.ros.recording import recording
         # A recorder that fails (its disk full) stops the run at its next step.
         recorder = recording(env_namespaces(cfg), run_dir / 'bags',
-                             name=run_dir.name, env=dict(os.environ), log_dir=run_dir / 'logs',
-                             on_failure=request_stop)
+                             name=bag_name(run_dir), env=dict(os.environ),
+                             log_dir=run_dir / 'logs', on_failure=request_stop)
     try:
         # Every loop topic of every env into one bag, started before the graph.
         with recorder:
@@ -249,7 +260,20 @@ def _train(args) -> int:
           f'{result["mean_distance_last_5s_m"]:.3f} m, crashes {result["crashes"]}')
     print(f'wrote {run_dir}/final.zip, eval.json, eval.png'
           + (f', bags/{run_dir.name}/' if record else ''))
+    print(cpu_share(started, cpu_before, f'{cfg.graph}, {cfg.n_envs} env(s)' + (
+        f' in {cfg.n_envs // cfg.fleet_size} fleet(s) of {cfg.fleet_size}' if cfg.fleet_size
+        else ', one node set each' if cfg.graph in ('composed', 'processes') else '')))
     return 0
+
+
+def cpu_share(started: float, before: os.times_result, layout: str) -> str:
+    """One line: the layout and the CPU this process and its children (the node processes,
+    the recorder: waited for by now) used since ``started``, against what the cores give."""
+    wall, now, cores = time.monotonic() - started, os.times(), os.cpu_count() or 1
+    cpu = sum(getattr(now, k) - getattr(before, k)
+              for k in ('user', 'system', 'children_user', 'children_system'))
+    return (f'layout: {layout}; CPU {100 * cpu / wall:.0f} % of the {100 * cores} % that '
+            f'{cores} core(s) give, over the {wall:.0f} s of the command')
 
 
 def _info(args) -> int:
@@ -438,8 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument('run', help='run folder written by quad-rl train')
     ev.add_argument('--episodes', type=int, default=20,
                     help='held-out episodes to fly (default 20)')
-    ev.add_argument('--first-seed', type=int, default=10000,
-                    help='seed of the first of them, the others count on (default 10000)')
+    ev.add_argument('--first-seed', type=int, default=FIRST_EVAL_SEED,
+                    help='seed of the first of them, the others count on (default '
+                         f'{FIRST_EVAL_SEED})')
     ev.set_defaults(func=_eval)
     ex = sub.add_parser('export', help='write a run\'s final policy as ONNX (normalization '
                         'folded in) with a JSON sidecar, to fly without SB3')
@@ -478,43 +503,54 @@ def build_parser() -> argparse.ArgumentParser:
                           'counts, episodes with outcome (like ros2 bag info)')
     info.add_argument('bag', help='bag folder (or its .mcap file)')
     info.set_defaults(func=_info)
-    sub.add_parser('experiment', add_help=False, help="run one of the paper's studies "
-                   '(see quad-rl experiment --help)')
-    sub.add_parser('tune', add_help=False, help='an equal-budget hyperparameter search per '
-                   'reward variant (see quad-rl tune --help)')
-    sub.add_parser('robustness', add_help=False, help='policies and the PID under a table of '
-                   'disturbances (see quad-rl robustness --help)')
-    sub.add_parser('focus', add_help=False, help="where each weighing mode of the reward puts "
-                   'its weights on the shipped trajectories (see quad-rl focus --help)')
-    sub.add_parser('replay', add_help=False, help='publish a bag back onto its topics '
-                   '(see quad-rl replay --help)')
-    # Listed here for --help; main() hands the words after it to quad_rl.disturbance_cli.
-    sub.add_parser('disturbances', add_help=False, help='sample the disturbance models to a '
-                   'CSV and a figure (see quad-rl disturbances --help)')
+    # The commands with a parser of their own get the words after their name.
+    for name, help_text in PASSED_ON.items():
+        sub.add_parser(name, add_help=False, help=f'{help_text} (see quad-rl {name} --help)'
+                       ).set_defaults(passed_on=name)
     return parser
+
+
+def _pass_on(name: str, argv: list[str]) -> int:
+    """Run the command that parses its own arguments: ``quad-rl NAME ARGS...``."""
+    if name == 'experiment':
+        from quad_rl.experiments.cli import main as experiment_main
+        return experiment_main(argv, vec_env_factory=make_vec_env)
+    if name == 'tune':
+        from quad_rl.experiments.tune_cli import main as tune_main
+        return tune_main(argv)
+    if name == 'robustness':
+        from quad_rl.robustness import main as robustness_main
+        return robustness_main(argv)
+    if name == 'focus':
+        from quad_rl.focus import main as focus_main
+        return focus_main(argv)
+    if name == 'replay':
+        from quad_rl.ros.nodes.replay import main as replay_main
+        return replay_main(argv, prog='quad-rl replay')
+    from quad_rl.disturbance_cli import main as disturbances_main
+    return disturbances_main(argv)
+
+
+PASSED_ON = {
+    'experiment': "run one of the paper's studies",
+    'tune': 'an equal-budget hyperparameter search per reward variant',
+    'robustness': 'policies and the PID under a table of disturbances',
+    'focus': 'where each weighing mode of the reward puts its weights on the shipped '
+             'trajectories',
+    'replay': 'publish a bag back onto its topics',
+    'disturbances': 'sample the disturbance models to a CSV and a figure',
+}
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ['disturbances']:
-        from quad_rl.disturbance_cli import main as disturbances_main
-        return disturbances_main(argv[1:])
-    if argv[:1] == ['experiment']:
-        from quad_rl.experiments.cli import main as experiment_main
-        return experiment_main(argv[1:], vec_env_factory=make_vec_env)
-    if argv[:1] == ['tune']:
-        from quad_rl.experiments.tune_cli import main as tune_main
-        return tune_main(argv[1:])
-    if argv[:1] == ['robustness']:
-        from quad_rl.robustness import main as robustness_main
-        return robustness_main(argv[1:])
-    if argv[:1] == ['focus']:
-        from quad_rl.focus import main as focus_main
-        return focus_main(argv[1:])
-    if argv[:1] == ['replay']:
-        from quad_rl.ros.nodes.replay import main as replay_main
-        return replay_main(argv[1:], prog='quad-rl replay')
-    return run_command(build_parser().parse_args(argv))
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if getattr(args, 'passed_on', None):  # its parser reads the words after its name
+        return _pass_on(args.passed_on, rest)
+    if rest:
+        parser.error(f'unrecognized arguments: {" ".join(rest)}')
+    return run_command(args)
 
 
 def run_command(args, prog: str | None = None) -> int:
@@ -530,16 +566,24 @@ ROS_ARGS_HELP = 'expected -r __ns:=/NS, -p NAME:=VALUE or --params-file FILE'
 
 
 def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
-    """(the program's own arguments, the ROS ones): each ``--ros-args`` starts ROS arguments,
-    up to a ``--`` or the end, as rcl reads them."""
-    own, ros, in_ros = [], [], False
+    """(the program's own arguments, the ROS ones): rcl's reading of them
+    (``rclpy.utilities.remove_ros_args``), the ROS ones being the rest in their order, less
+    the ``--ros-args`` and ``--`` that delimit them."""
+    from rclpy.utilities import remove_ros_args
+    try:
+        own = remove_ros_args(['learner'] + argv)[1:]
+    except Exception as exc:  # RCLInvalidROSArgsError, from rclpy's C extension
+        # "Failed to parse ROS arguments: Couldn't parse remap rule: '-r x'. Error: ..., at"
+        what = first_line(exc).split(', at ')[0].split('. Error:')[0]
+        raise ConfigError(f'{what.removeprefix("Failed to parse ROS arguments: ")} (rcl): '
+                          + ROS_ARGS_HELP) from None
+    ros, kept = [], iter(own)
+    want = next(kept, None)
     for arg in argv:
-        if arg == '--ros-args':
-            in_ros = True
-        elif in_ros and arg == '--':
-            in_ros = False
-        else:
-            (ros if in_ros else own).append(arg)
+        if arg == want:
+            want = next(kept, None)
+        elif arg not in ('--ros-args', '--'):
+            ros.append(arg)
     return own, ros
 
 
@@ -584,8 +628,8 @@ def learner_main(argv=None) -> int:
     """``ros2 run quad_rl learner [train options] [--ros-args ...]``: the learner joining a
     graph that is already running (launch/train.launch.py), i.e. ``quad-rl train --graph
     external``; its ROS arguments as learner_ros_args reads them."""
-    own, ros = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     try:
+        own, ros = split_ros_args(list(sys.argv[1:] if argv is None else argv))
         namespace, params = learner_ros_args(ros)
         if namespace is not None:
             require('--namespaces' not in own, '-r __ns', namespace,

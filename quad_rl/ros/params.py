@@ -70,28 +70,38 @@ def reject_unknown_parameters(node: Node) -> None:
 def runtime_parameters(node: Node, classes: Iterable[type], apply) -> None:
     """Accept a change of parameters of ``classes`` (over ``set_parameters``, as ``ros2 param
     set`` calls it) only if every config it touches stays valid, and refuse it otherwise with
-    the one-line reason. The configs are built from the node's current values, so changes
-    accepted earlier but not yet applied are kept; ``apply`` gets ``{class: new config}`` of
-    the touched ones. Parameters declared ``read_only`` never get here: rclpy refuses them."""
+    the one-line reason; once rclpy has stored an accepted change, ``apply`` gets ``{class:
+    new config}`` of the touched ones (a post-set callback: the check changes nothing). The
+    configs are built from the node's current values, so changes accepted earlier but not yet
+    applied are kept. Parameters declared ``read_only`` never get here: rclpy refuses them."""
     classes = tuple(classes)
 
-    def callback(params) -> SetParametersResult:
+    def configs(params) -> dict:
+        """{class: config} of the classes ``params`` touch, each from the node's values with
+        ``params`` over them; a ConfigError for one that would not be valid."""
         given = {param.name: _plain(param.value) for param in params}
-        changed = {}
+        out = {}
         for cls in classes:
             names = [f.name for f in dataclasses.fields(cls) if node.has_parameter(f.name)]
-            if not given.keys() & set(names):
-                continue
-            values = {name: given[name] if name in given
-                      else _plain(node.get_parameter(name).value) for name in names}
-            try:
-                changed[cls] = from_mapping(cls, values, where=node.get_name())
-            except ConfigError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
+            if given.keys() & set(names):
+                values = {name: given[name] if name in given
+                          else _plain(node.get_parameter(name).value) for name in names}
+                out[cls] = from_mapping(cls, values, where=node.get_name())
+        return out
+
+    def check(params) -> SetParametersResult:
+        try:
+            configs(params)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def applied(params) -> None:
+        changed = configs(params)
         if changed:
             apply(changed)
-        return SetParametersResult(successful=True)
-    node.add_on_set_parameters_callback(callback)
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(applied)
 
 
 def warn_unmatched_sections(node: Node, argv: list[str]) -> None:
