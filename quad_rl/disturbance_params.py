@@ -12,8 +12,10 @@ from quad_rl.config import field, from_mapping, require
 from quad_rl.disturbances import MODEL_NAMES, MODELS, build_model
 
 NODE_NAME = 'disturbance'
-# Parameters every rclpy node may carry; they are not disturbance parameters.
-ROS_OWN_PARAMETERS = ('use_sim_time', 'start_type_description_service', 'qos_overrides')
+# Parameters every node may carry, not disturbance parameters: rclpy's own, and
+# complaint_period_s, which every node of the project declares (quad_rl.ros.runtime).
+ROS_OWN_PARAMETERS = ('use_sim_time', 'start_type_description_service', 'qos_overrides',
+                      'complaint_period_s')
 
 
 @dataclasses.dataclass

@@ -139,6 +139,11 @@ def apply_ros_environment(domain_id: int | None = None, choose_domain: bool = Tr
     return env
 
 
+PARENT_PID_ENV = 'QUAD_RL_PARENT_PID'
+"""The launcher's pid, set in each node process it starts: a node stops once that process is
+gone, however it went (quad_rl.ros.runtime.watch_stop)."""
+
+
 def die_with_parent() -> None:
     """In the child: SIGTERM when the parent dies, however it dies (Linux prctl), so a
     crashed or killed launcher never leaves nodes behind."""
@@ -156,7 +161,8 @@ def start_node_process(cmd: list[str], env: dict[str, str], log_dir: Path | None
         log_dir.mkdir(parents=True, exist_ok=True)
         out = open(log_dir / f'{Path(cmd[0]).name}.log', 'ab' if append else 'wb')
     try:
-        return subprocess.Popen(cmd, env=dict(os.environ, **env), stdout=out,
+        return subprocess.Popen(cmd, env={**os.environ, **env, PARENT_PID_ENV: str(os.getpid())},
+                                stdout=out,
                                 stderr=subprocess.STDOUT, start_new_session=True,
                                 preexec_fn=die_with_parent)
     finally:

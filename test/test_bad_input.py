@@ -352,8 +352,10 @@ class NodeProcess:
         self.name = name
         self.namespace = f'/bad{uuid.uuid4().hex[:10]}'
         self.log = log_dir / f'{name}.log'
-        cmd = [str(node_executable(name))] + params_args(overrides=overrides,
-                                                         namespace=self.namespace)
+        # Every complaint gets its line: the cases follow each other faster than the one
+        # line a second a node writes by default (test_faults floods one).
+        cmd = [str(node_executable(name))] + params_args(
+            overrides=dict(overrides, complaint_period_s=0.0), namespace=self.namespace)
         with open(self.log, 'wb') as out:
             self.proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
         self.node = Node('probe', context=context, namespace=self.namespace)
@@ -651,7 +653,7 @@ class RewardUnderTest(NodeProcess):
         self.odom_pub.publish(_odometry(tick, **fields))
 
     def bad_state(self, **fields):
-        """A new state (its stamp is used up, as a real one's would be) with bad fields."""
+        """A new state with bad fields."""
         self.tick += TICKS
         self.odom(self.tick, **fields)
         return _seconds(ticks_to_stamp(self.tick, PYB_HZ))

@@ -245,7 +245,7 @@ class Driver(Node):
     def __init__(self, executor, **kwargs):
         super().__init__('driver', **kwargs)
         self.executor_ = executor
-        self.tick = 0
+        self.tick = TICKS  # a first state one period in, as the simulator's reset makes it
         self.replies: dict[str, list] = {'wrench': [], 'wind': []}
         self.odom_pub = self.create_publisher(Odometry, 'odom', LOOP_QOS)
         self.create_subscription(WrenchStamped, 'disturbance/wrench', lambda m: self.replies[

@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -297,6 +300,9 @@ def test_training_goes_on_when_the_run_restarts_a_killed_node(ros_env, tmp_path)
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 0, err
     assert len(quiet_lines(err)) == 1 and 'restarted /quad_1/simulator' in err
+    share = re.search(r'layout: processes, 2 env\(s\), one node set each; CPU (\d+) % of the '
+                      r'(\d+) %', out)
+    assert share and 0 < int(share[1]) <= int(share[2]) + 20, out[-500:]
     run = next(tmp_path.glob('hover__*'))
     assert json.loads((run / 'eval.json').read_text())['train_steps'] == 1024
     with Bag(next(run.glob('bags/*'))) as bag:
@@ -530,3 +536,62 @@ def test_a_full_disk_stops_training_in_one_line_and_keeps_the_bag_and_a_checkpoi
         assert copy.repaired > 1000
         states = sum(1 for _ in copy.messages(['/quad_0/odom']))
     assert states > 100
+
+
+def complaint_times(log: str, topic: str) -> tuple[list[float], int]:
+    """The log times (s) of a node's lines about ``topic`` and the sum of their held-back
+    counts."""
+    times, held = [], 0
+    for line in log.splitlines():
+        if topic in line and ('WARN' in line or 'ERROR' in line):
+            times.append(float(line.split('[')[2].split(']')[0]))
+            held += sum(int(n) for n in re.findall(r'(\d+) (?:more )?complaint\(s\) held back',
+                                                   line))
+    return times, held
+
+
+@pytest.mark.slow
+def test_a_rogue_flood_changes_nothing_and_each_node_complains_once_a_second(
+        ros_env, ros_namespace, tmp_path):
+    # 10 kHz of bad rotor_cmd and odom from another process in the graph's namespace: stale,
+    # future, NaN, wrong names, 100 rotors, bytes that are no message. The NaN and oversized
+    # commands carry the current state's stamp, so a simulator that kept them would step them.
+    from quad_rl.hover_env import HoverEnv
+    from quad_rl.ros.lockstep_env import LockstepHoverEnv
+    from test_lockstep_env import rollout
+    disturbance = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.02] * 3}}
+    seeds = [41, 42, 43, 44, 45, 46]
+    twin = rollout(HoverEnv(TASK, disturbance=disturbance), seeds)
+    # A flooded node falls behind (every message is taken in order), so its answers and
+    # probes come late: the flood slows the loop down, and must change nothing else.
+    env = LockstepHoverEnv(TASK, mode='processes', namespace=ros_namespace,
+                           log_dir=tmp_path / 'logs', disturbance=disturbance,
+                           step_timeout_s=10.0)
+    rogue = subprocess.Popen([sys.executable, str(Path(__file__).with_name('rogue_publisher.py')),
+                              ros_namespace, '10000'], env=ros_env, stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        # A hundred messages of each kind are out before the rollout starts.
+        assert [rogue.stdout.readline().strip() for _ in range(2)] == ['flooding', 'flooded']
+        started = time.monotonic()
+        rows = rollout(env, seeds)
+        flooded_s = time.monotonic() - started
+    finally:
+        env.close()
+        rogue.send_signal(signal.SIGINT)
+        sent = json.loads(rogue.communicate(timeout=20)[0].strip().splitlines()[-1])
+    assert len(rows) == len(twin) and len(twin) > 3 * 30
+    for a, b in zip(rows, twin):
+        assert np.array_equal(a, b)
+    rate = (sent['rotor_cmd'] + sent['odom']) / sent['seconds']
+    print(f'\nrogue: {sent} ({rate:.0f} messages/s), {flooded_s:.1f} s of it in the rollout')
+    assert rate > 2000 and flooded_s > 2.0  # 10 kHz asked; less on a busy machine
+    logs = tmp_path / 'logs'
+    for node, topic in [('simulator', 'rotor_cmd'), ('reward', 'odom'),
+                        ('disturbance', 'odom')]:
+        times, held = complaint_times((logs / f'{node}.log').read_text(), topic)
+        gaps = np.diff(times)
+        print(f'{node}: {len(times)} lines about {topic}, {held} held back, '
+              f'smallest gap {gaps.min() if len(gaps) else float("nan"):.3f} s')
+        assert len(times) >= 3 and held > 1000
+        assert gaps.min() >= 1.0  # the log stamps: at most one line a second

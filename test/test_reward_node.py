@@ -222,15 +222,21 @@ def test_a_state_that_is_not_finite_gets_no_reward_and_the_node_goes_on(graph):
     g = graph(mode='mean_pid')
     reference = MultiPidReward(RewardConfig(mode='mean_pid'))
     assert g.send([0.1, 0.0, 0.9]) == values_of(reference.step([0.1, 0.0, 0.9]))
+    last = g.stamp
     g.stamp += 1_000_000_000 // 30
     g.publish(g.stamp, [float('nan'), 0.0, 1.0])
     g.spin_for(0.3)
-    old = g.stamp - 1  # older than the last state: ignored
+    old = last - 1  # older than the last state: ignored
     g.publish(old, [0.0, 0.0, 1.0])
     g.spin_for(0.3)
     assert g.stamp not in g.probe.rewards and old not in g.probe.rewards
-    assert g.send([0.0, 0.1, 1.0]) == values_of(reference.step([0.0, 0.1, 1.0]))
-    assert len(g.probe.rewards) == 2
+    # A broken state does not use its stamp up: the good one with the same stamp (the
+    # simulator's, after a rogue's NaN) gets its reward.
+    g.publish(g.stamp, [0.0, 0.1, 1.0])
+    g.wait_until(lambda: g.stamp in g.probe.rewards, 'the reward of the good state')
+    assert g.probe.rewards[g.stamp] == values_of(reference.step([0.0, 0.1, 1.0]))
+    assert g.send([0.0, 0.2, 1.0]) == values_of(reference.step([0.0, 0.2, 1.0]))
+    assert len(g.probe.rewards) == 3
     assert g.node.context.ok()
 
 

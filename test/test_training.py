@@ -8,6 +8,7 @@ import os
 import pickle
 import signal
 import subprocess
+import time
 import uuid
 from pathlib import Path
 
@@ -17,6 +18,7 @@ import torch
 import yaml
 
 from process_tree import alive, descendants, environ, script_name, start_training
+from waits import wait_for
 from quad_rl.evaluation import fly_and_score, in_process_env
 from quad_rl.paths import share_dir
 from quad_rl.ros.graph import node_executable
@@ -333,6 +335,80 @@ def test_interrupting_training_leaves_a_checkpoint_and_no_orphans(ros_env, tmp_p
     with Bag(bag_dir, repair=False) as bag:
         assert '/quad_0/odom' in bag.topics and bag.episodes()
         assert next(iter(bag.messages(['/quad_1/reward'])), None) is not None
+
+
+# Imported by every Python process of a run through PYTHONPATH: holds one simulator inside
+# its reset service callback, for a minute, once the test arms it: a kill lands there on
+# purpose, and the node cannot act on the signal its launcher's death sends it until the
+# callback returns (rclpy runs Python signal handlers between callbacks).
+RESET_HOOK = """
+import os, signal, sys, time
+if sys.argv[0].endswith('/simulator') and os.environ.get('QUAD_RL_RESET_HOOK'):
+    from quad_rl.ros.nodes import simulator
+    original = simulator.SimulatorNode._on_reset
+
+    def held(self, request, response):
+        hook = os.environ['QUAD_RL_RESET_HOOK']
+        try:
+            os.rename(hook + '.armed', hook + '.in_reset')  # one simulator, once
+        except FileNotFoundError:
+            return original(self, request, response)
+        # Stuck in C with the signals blocked: the launcher's death signal waits.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        time.sleep(60.0)
+        return original(self, request, response)
+    simulator.SimulatorNode._on_reset = held
+"""
+
+
+@pytest.mark.slow
+def test_a_learner_killed_inside_a_reset_leaves_no_node_a_readable_bag_and_resumes(
+        ros_env, tmp_path):
+    from stable_baselines3 import PPO
+    from quad_rl.bags.reader import Bag
+    hook_dir = tmp_path / 'hook'
+    hook_dir.mkdir()
+    (hook_dir / 'sitecustomize.py').write_text(RESET_HOOK)
+    hook = tmp_path / 'reset'
+    config = tmp_path / 'train.yaml'
+    config.write_text('algo: ppo\nnormalize: false\ncheckpoint_every_steps: 256\n'
+                      'task: {episode_s: 1.0}\neval_seeds: [10000]\n'
+                      'hyperparameters: {n_steps: 128, batch_size: 64}\n')
+    mark = uuid.uuid4().hex
+    env = dict(ros_env, QUAD_RL_TEST_RUN=mark, QUAD_RL_RESET_HOOK=str(hook),
+               PYTHONPATH=os.pathsep.join([str(hook_dir)] + [p for p in [
+                   ros_env.get('PYTHONPATH')] if p]))
+    cmd = [str(node_executable('quad-rl')), 'train', '--config', str(config), '--graph',
+           'processes', '--n-envs', '2', '--steps', '100000', '--out', str(tmp_path)]
+    proc = start_training(cmd, env, tmp_path)
+    try:
+        run = next(tmp_path.glob('hover__*'))
+        wait_for(lambda: (run / 'checkpoints' / 'latest.zip').exists(), 120, 'a checkpoint')
+        hook.with_suffix('.armed').touch()
+        wait_for(lambda: hook.with_suffix('.in_reset').exists() or proc.poll() is not None, 60,
+                 'a simulator inside its reset')
+        assert proc.poll() is None
+        os.kill(proc.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        proc.communicate(timeout=10)
+        wait_for(lambda: not _marked(mark), 15, 'every node of the killed learner exits',
+                 lambda: [script_name(p) for p in _marked(mark)])
+        gone_s = time.monotonic() - killed
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    print(f'\nkilled inside a reset: every node gone {gone_s:.1f} s later')
+    with Bag(next(run.glob('bags/*'))) as bag:
+        assert '/quad_0/odom' in bag.topics and len(bag.episodes()) >= 2
+    saved = PPO.load(str(run / 'checkpoints' / 'latest.zip'), device='cpu').num_timesteps
+    resumed = subprocess.run([str(node_executable('quad-rl')), 'train', '--resume', str(run),
+                              '--steps', str(saved + 256)], env=dict(ros_env),
+                             capture_output=True, text=True, timeout=180)
+    assert resumed.returncode == 0, resumed.stderr
+    assert PPO.load(str(run / 'checkpoints' / 'latest.zip'),
+                    device='cpu').num_timesteps == saved + 256
+    # The resumed run records a bag of its own beside the first.
+    assert sorted(p.name for p in (run / 'bags').iterdir()) == [run.name, f'{run.name}_1']
 
 
 def _marked(mark: str) -> list[int]:

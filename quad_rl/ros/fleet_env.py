@@ -26,8 +26,9 @@ from quad_rl.ros.nodes.fleet import FleetDisturbanceNode, FleetRewardNode, Fleet
 from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
 from quad_rl.ros.protocol import (FLEET_COMMAND, FLEET_DISTURBANCE_RESET, FLEET_RESET,
                                   FLEET_REWARD, FLEET_REWARD_RESET, FLEET_STATE, LOOP_QOS,
-                                  REWARD_NAMES, FleetLayout, call_in_order, fleet_namespace,
-                                  fleet_reset_request, state_of)
+                                  LOOP_SUB_QOS, REWARD_NAMES, FleetLayout, call_in_order,
+                                  fleet_namespace, fleet_reset_request, state_of)
+from quad_rl.ros.runtime import Complaints
 from quad_rl.train_config import TrainConfig
 
 FLEET_NODES = {'simulator': FleetSimulatorNode, 'reward': FleetRewardNode,
@@ -73,6 +74,7 @@ class FleetLink(PeerWaits):
         self.node = Node('learner', context=self.context, namespace=namespace)
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.complaints = Complaints(self.node)
         params = fleet_node_set_parameters(task, sim, reward, disturbance, self.first, count,
                                            publish_clock)
         self.peers = Peers(self.node, params, mode, self.executor,
@@ -80,15 +82,15 @@ class FleetLink(PeerWaits):
                            nodes=FLEET_NODES, executables=FLEET_EXECUTABLES)
         self._command_pub = self.node.create_publisher(JointState, FLEET_COMMAND, LOOP_QOS)
         self._state_sub = self.node.create_subscription(
-            MultiDOFJointState, FLEET_STATE, self._on_state, LOOP_QOS, raw=True)
+            MultiDOFJointState, FLEET_STATE, self._on_state, LOOP_SUB_QOS, raw=True)
         self._reward_sub = self.node.create_subscription(
-            JointState, FLEET_REWARD, self._on_reward, LOOP_QOS, raw=True)
+            JointState, FLEET_REWARD, self._on_reward, LOOP_SUB_QOS, raw=True)
         self._resets = [self.node.create_client(SetParameters, name) for name in
                         [FLEET_REWARD_RESET] + ([FLEET_DISTURBANCE_RESET] if disturbance else [])
                         + [FLEET_RESET]]
         self._state: tuple | None = None  # (stamp, indices, poses, twists), the newest
         self._rewards: dict[int, tuple] = {}  # (indices, records) by stamp
-        self._last_ns = -1
+        self._last_ns = 0  # every state is after it: a reset takes one control period
         self._stamp = -1  # the state the next command answers
         self._waiting: Future | None = None
         self._command: bytes | None = None
@@ -117,9 +119,15 @@ class FleetLink(PeerWaits):
         try:
             state = self.layout.decode_state(data)
         except ValueError as exc:
-            self.node.get_logger().error(f'{FLEET_STATE} ignored: {exc}')
+            self.complaints.error(f'{FLEET_STATE} ignored: {exc}')
             return
-        if state[0] > self._last_ns:
+        if not (np.isfinite(state[2]).all() and np.isfinite(state[3]).all()):
+            self.complaints.error(f'{FLEET_STATE} at t={state[0] * 1e-9:.6f} s ignored: '
+                                  'expected finite poses and twists')
+            return
+        # The first state newer than the last one is the simulator's answer: another that
+        # comes after it (a rogue publisher's) never replaces it.
+        if state[0] > self._last_ns and (self._state is None or self._state[0] <= self._last_ns):
             self._state = state
             self._check_complete()
 
@@ -127,9 +135,9 @@ class FleetLink(PeerWaits):
         try:
             stamp, indices, records = self.layout.decode_reward(data)
         except ValueError as exc:
-            self.node.get_logger().error(f'{FLEET_REWARD} ignored: {exc}')
+            self.complaints.error(f'{FLEET_REWARD} ignored: {exc}')
             return
-        self._rewards[stamp] = (indices, records)
+        self._rewards.setdefault(stamp, (indices, records))
         self._check_complete()
 
     def _check_complete(self) -> None:

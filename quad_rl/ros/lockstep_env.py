@@ -94,7 +94,7 @@ class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
         self._state: tuple | None = None  # (stamp ns, pose, twist) of the newest state
         self._rewards: dict[int, dict] = {}  # reward values by the stamp of their state
         self._stamp = -1  # the stamp of the state the next command answers
-        self._last_ns = -1
+        self._last_ns = 0  # every state is after it: a reset takes one control period
         self._waiting: Future | None = None
         self._episode_pub = self.node.create_publisher(String, EPISODE, LOOP_QOS)
         self.client = LockstepClient(
@@ -130,12 +130,14 @@ class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
             self._spin(Future(), 0.02)
 
     def _on_odom(self, t: int, pose, twist) -> None:
-        if t > self._last_ns:
+        # The first state newer than the last one is the simulator's answer: another that
+        # comes after it (a rogue publisher's) never replaces it.
+        if t > self._last_ns and (self._state is None or self._state[0] <= self._last_ns):
             self._state = (t, pose, twist)
             self._check_complete()
 
     def _on_reward(self, t: int, values: dict) -> None:
-        self._rewards[t] = values
+        self._rewards.setdefault(t, values)
         self._check_complete()
 
     def _check_complete(self) -> None:
@@ -343,9 +345,11 @@ def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None):
     task, sim, reward = cfg.configs()
 
     def make(namespace: str, publish_clock: bool):
+        # Each env's node processes log to a folder of their own: <log_dir>/quad_<i>/.
         return lambda: LockstepHoverEnv(
             task, sim, reward, mode=cfg.graph, namespace=namespace,
-            log_dir=log_dir, disturbance=cfg.disturbance or None,
+            log_dir=None if log_dir is None else log_dir / namespace.strip('/'),
+            disturbance=cfg.disturbance or None,
             on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
             step_timeout_s=cfg.step_timeout_s, publish_clock=publish_clock)
     namespaces = env_namespaces(cfg)

@@ -24,7 +24,7 @@ from quad_rl.config import ConfigError
 from quad_rl.physics import QuadState
 from quad_rl.reward import NUM_EVALUATORS, RewardOutput
 from quad_rl.ros import cdr
-from quad_rl.ros.runtime import wall_timer
+from quad_rl.ros.runtime import Complaints, wall_timer
 
 # -- names (relative to the graph's namespace, except /clock) -----------------------------
 
@@ -56,6 +56,14 @@ REWARD_NAMES = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATO
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+# The loop's subscriptions keep a deep history: with KEEP_LAST a burst (a rogue publisher's
+# flood) that outruns a node for longer than depth / rate overwrites the one state or command
+# the loop waits for, and a reliable writer counts it delivered. 10 000 samples is 1.6 s of
+# a 10 kHz flood on one topic (what it costs in memory is not measured). History is not part
+# of QoS matching, so any publisher matches.
+LOOP_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
 # Latched state (the reward's description, who the recorder matched): a node that joins later
 # still gets the last one.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -138,8 +146,9 @@ def screen_state(logger, data, last_ns: int, consequence: str):
     disturbance): a state not newer than ``last_ns`` is stale, from an earlier step or
     episode (sim time never runs backwards; a warning), one with a NaN or infinite pose or
     twist or a broken buffer is an error. Each gets one log line ending in ``consequence``.
-    The caller counts a broken state's stamp as seen, so a repeat of it is stale; a buffer
-    that cannot be read has stamp -1."""
+    Only a usable state's stamp counts as seen: a broken state with the next stamp (from a
+    rogue publisher) must not make the simulator's own state stale. A buffer that cannot be
+    read has stamp -1."""
     try:
         t, pose, twist = decode_state(data)
     except ValueError as exc:
@@ -401,20 +410,26 @@ class LockstepClient:
         self.answer_s, self.attempts = answer_s, attempts
         self._on_odom, self._on_reward = on_odom, on_reward
         self.cmd_pub = node.create_publisher(JointState, ROTOR_CMD, LOOP_QOS)
-        self.odom_sub = node.create_subscription(Odometry, ODOM, self._take_odom, LOOP_QOS,
+        self.odom_sub = node.create_subscription(Odometry, ODOM, self._take_odom, LOOP_SUB_QOS,
                                                  raw=True)
         self.reward_sub = (None if on_reward is None else node.create_subscription(
-            JointState, REWARD, self._take_reward, LOOP_QOS, raw=True))
+            JointState, REWARD, self._take_reward, LOOP_SUB_QOS, raw=True))
         self.sim_reset = node.create_client(SetParameters, SIM_RESET)
         self.peer_resets = [node.create_client(SetParameters, name) for name in peer_resets]
         self._encoder = rotor_encoder()
         self._calls: list[ResetCall] = []
+        self.complaints = Complaints(node)
 
     def _take_odom(self, data: bytes) -> None:
         try:
             stamp, pose, twist = decode_state(data)
         except ValueError as exc:
-            self.node.get_logger().error(f'odom ignored: {exc}')
+            self.complaints.error(f'odom ignored: {exc}')
+            return
+        bad = invalid_state_field(pose, twist)
+        if bad is not None:  # not the simulator's: it checks what it steps
+            self.complaints.error(f'odom at t={stamp * 1e-9:.6f} s ignored: {bad[0]}={bad[1]} '
+                                  'is invalid: expected finite numbers')
             return
         self._on_odom(stamp, pose, twist)
 
@@ -422,7 +437,7 @@ class LockstepClient:
         try:
             stamp, values = decode_reward(data)
         except ValueError as exc:
-            self.node.get_logger().error(f'reward ignored: {exc}')
+            self.complaints.error(f'reward ignored: {exc}')
             return
         self._on_reward(stamp, values)
 

@@ -3,19 +3,27 @@ docs/design.md §6), with a one-line error and exit status 2 for a bad parameter
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+import threading
 import time
+from pathlib import Path
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 from quad_rl.config import ConfigError
+from quad_rl.processes import PARENT_PID_ENV
 from quad_rl.ros.params import warn_unmatched_sections
 
 # How often spin() looks at the futures, stop() and the deadline, s.
 SLICE_S = 0.05
+COMPLAINT_PERIOD = 'complaint_period_s'
+# How long a node asked to stop may take before it exits without cleaning up, s.
+STOP_GRACE_S = 5.0
 
 
 def spin(nodes, context=None, timeout_s: float | None = None, stop=None) -> None:
@@ -53,6 +61,72 @@ def wall_timer(node, period_s: float, callback):
     return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
+class Complaints:
+    """A node's complaints about what it receives (a message rejected, stale or early), at
+    most one log line per ``period_s``: a flood of bad messages (a rogue publisher at 10 kHz)
+    costs one line a second, and the next line says how many were held back meanwhile.
+    It logs like the node's logger (``error``, ``warning``); a steady-clock timer writes
+    what is still held back once the flood stops. The period is the node's read-only
+    ``complaint_period_s`` parameter (default 1 s)."""
+
+    def __init__(self, node):
+        self._logger = node.get_logger()
+        if not node.has_parameter(COMPLAINT_PERIOD):
+            node.declare_parameter(COMPLAINT_PERIOD, 1.0, ParameterDescriptor(
+                description='At most one complaint about a received message per this many '
+                            'seconds (0 = every one), with the count of those held back.',
+                read_only=True))
+        period = node.get_parameter(COMPLAINT_PERIOD).value
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not period >= 0:
+            raise ConfigError(f'{node.get_name()}.{COMPLAINT_PERIOD}={period!r} is invalid: '
+                              'expected a number of seconds >= 0')
+        self._period_s = float(period)
+        self._last = -float('inf')  # monotonic time of the last line
+        self._held = 0
+        self._held_level = 'warning'
+        self._lock = threading.Lock()  # a link's callbacks and its timer may share a node
+        if self._period_s > 0:
+            wall_timer(node, self._period_s, self.flush)
+
+    def error(self, text: str) -> None:
+        self._complain('error', text)
+
+    def warning(self, text: str) -> None:
+        self._complain('warning', text)
+
+    def _complain(self, level: str, text: str) -> None:
+        with self._lock:
+            now = time.monotonic()
+            if now - self._last < self._period_s:
+                self._held += 1
+                if level == 'error':
+                    self._held_level = 'error'
+                return
+            self._write(level, text + self._held_note(now))
+
+    def flush(self) -> None:
+        """Write the count of what is held back, once its period has passed."""
+        with self._lock:
+            now = time.monotonic()
+            if self._held and now - self._last >= self._period_s:
+                n, level = self._held, self._held_level
+                self._write(level, f'{n} complaint(s) held back in the '
+                            f'{now - self._last:.1f} s since the last line')
+
+    def _held_note(self, now: float) -> str:
+        return (f' ({self._held} more complaint(s) held back in the {now - self._last:.1f} s '
+                'before this one)') if self._held else ''
+
+    def _write(self, level: str, text: str) -> None:
+        self._held, self._held_level = 0, 'warning'
+        # Two call sites: rclpy refuses a second severity from one.
+        if level == 'error':
+            self._logger.error(text)
+        else:
+            self._logger.warning(text)
+        self._last = time.monotonic()  # after the line's own stamp (a first call is slow)
+
+
 def wait_until(condition, timeout_s: float, poll_s: float = 0.005) -> bool:
     """Poll ``condition`` (a DDS matching count, say: it needs no executor) until it holds."""
     deadline = time.monotonic() + timeout_s
@@ -81,6 +155,49 @@ def stop_on_signals():
     return lambda: bool(asked)
 
 
+def watch_stop(stop, what: str) -> None:
+    """A daemon thread that makes a node end however its main thread is held up: it asks the
+    node to stop (SIGTERM, as Ctrl-C would) once the launcher named by ``QUAD_RL_PARENT_PID``
+    is gone, and exits the process (status 1, one line) when the node is still running
+    ``STOP_GRACE_S`` after it was asked. The kernel's parent-death signal (set by the launcher)
+    is the first line of defence; this one also holds when that signal came before the node
+    could act on it, or a callback never returned."""
+    parent = os.environ.get(PARENT_PID_ENV, '')
+    parent_pid = int(parent) if parent.isdigit() else None
+
+    def watch() -> None:
+        asked_at = orphaned_at = None
+        while True:
+            time.sleep(0.2)
+            now = time.monotonic()
+            if asked_at is not None:
+                if now - asked_at > STOP_GRACE_S:
+                    sys.stderr.write(f'[quad_rl] {what}: still running {STOP_GRACE_S:g} s '
+                                     'after it was asked to stop: exiting without cleanup\n')
+                    sys.stderr.flush()
+                    os._exit(1)
+            elif stop():
+                asked_at = now
+            elif parent_pid is not None and os.getppid() != parent_pid:
+                if orphaned_at is None:  # the parent-death signal may be on its way
+                    orphaned_at = now
+                elif now - orphaned_at >= 0.5:
+                    asked_at = now
+                    os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=watch, name='stop-watch', daemon=True).start()
+
+
+def one_torch_thread(node):
+    """``node``, after setting one torch thread in its process if it has imported torch (an
+    attention reward): one process per node and tensors of 5 tokens, so a thread team only
+    adds latency. For a node's own process only (its main), never a learner's that composes
+    it. A node that needs no torch never imports it (seconds of start-up)."""
+    torch = sys.modules.get('torch')
+    if torch is not None:
+        torch.set_num_threads(1)
+    return node
+
+
 def run_node(factory, args=None, serve=None) -> int:
     """Make the node and spin it (``serve(node, stop)`` instead where given: it must return
     once ``stop()`` is true) until it is done or asked to stop by SIGINT or SIGTERM; a bad
@@ -88,6 +205,7 @@ def run_node(factory, args=None, serve=None) -> int:
     still being made (its ready line just written), ends it quietly with status 0."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
+    watch_stop(stop, Path(sys.argv[0]).name)
     node, status = None, 0
     try:
         node = factory()

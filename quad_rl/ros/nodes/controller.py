@@ -94,7 +94,7 @@ class ControllerNode(Node):
         self.exit_status = 0
         self._episode = 0
         self._steps = 0
-        self._last_stamp = -1
+        self._last_stamp = 0  # every state is after it: a reset takes one control period
         self._active = False
         self._paced_from: tuple[int, float] | None = None  # (first stamp ns, its wall time)
         # Peers reset before the simulator, so they see its initial state as the new episode's.

@@ -19,10 +19,11 @@ from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ro
 from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
 from quad_rl.physics import SimConfig
 from quad_rl.ros.cdr import header_frame_id
-from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, ODOM, WIND, WRENCH,
-                                  answer_reset, ns_to_stamp, parameter_value, parse_reset,
-                                  screen_state, state_of)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
+from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, LOOP_SUB_QOS, ODOM,
+                                  WIND, WRENCH, answer_reset, ns_to_stamp, parameter_value,
+                                  parse_reset, screen_state, state_of)
+from quad_rl.ros.runtime import (Complaints, run_node, wait_for_known_subscribers,
+                                 wall_timer)
 
 # The control period the models step by comes from the simulator's rates, declared under the
 # simulator's names so one parameter file can serve both nodes.
@@ -67,6 +68,7 @@ class DisturbanceNode(Node):
         # parameter file holds is declared; the defaults of every model are declared too.
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True,
                          **kwargs)
+        self.complaints = Complaints(self)
         defaults = flatten_parameters(default_ros_parameters())
         defaults.update({k: getattr(SimConfig(), k) for k in RATE_PARAMS})
         for name, value in defaults.items():
@@ -78,10 +80,11 @@ class DisturbanceNode(Node):
         self._pending: tuple[DisturbanceConfig, ComposedDisturbance, float] | None = None
         self.disturbance.reset(episode_seed(self.config.seed, 0))
         self._episode_start_ns: int | None = None
-        self._last_ns = -1
+        self._last_ns = 0  # every state is after it: a reset takes one control period
         self._warned_dt = False
         self._wire()
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         # The reset service appears only once the simulator is connected both ways: the
         # simulator publishes an episode's first state once, and waits for our answer to it.
         self._match_timer = wall_timer(self, 0.02, self._offer_reset)
@@ -93,7 +96,7 @@ class DisturbanceNode(Node):
         self._wind = Vector3Stamped()
         self._wrench_pub = self.create_publisher(WrenchStamped, WRENCH, LOOP_QOS)
         self._wind_pub = self.create_publisher(Vector3Stamped, WIND, LOOP_QOS)
-        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
+        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_SUB_QOS,
                                                   raw=True)
 
     def _offer_reset(self) -> None:
@@ -121,10 +124,14 @@ class DisturbanceNode(Node):
         values = self._parameter_values()
         values.update({p.name: parameter_value(p.to_parameter_msg()) for p in params})
         try:
-            self._pending = build_from_parameters(values)
+            build_from_parameters(values)
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, params) -> None:
+        # Once rclpy has stored an accepted change: the models to rebuild at the next reset.
+        self._pending = build_from_parameters(self._parameter_values())
 
     def _on_reset(self, request, response):
         try:
@@ -144,10 +151,9 @@ class DisturbanceNode(Node):
     def _on_odom(self, data: bytes) -> None:
         # Stepping the models on an old state would shift the whole series; a broken one
         # never reaches them.
-        t_ns, pose, twist, usable = screen_state(self.get_logger(), data, self._last_ns,
+        t_ns, pose, twist, usable = screen_state(self.complaints, data, self._last_ns,
                                                  'no disturbance')
         if not usable:
-            self._last_ns = max(self._last_ns, t_ns)  # a broken state's stamp is used up
             return
         self._check_period(t_ns)
         self._last_ns = t_ns

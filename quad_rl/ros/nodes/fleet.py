@@ -35,12 +35,13 @@ from quad_rl.reward import MultiPidReward, RewardConfig
 from quad_rl.ros.cdr import header_frame_id
 from quad_rl.ros.nodes.disturbance import DisturbanceNode, build_from_parameters
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
-from quad_rl.ros.protocol import (CLOCK, FLEET_COMMAND, FLEET_DISTURBANCE,
-                                  FLEET_DISTURBANCE_RESET, FLEET_RESET, FLEET_REWARD,
-                                  FLEET_REWARD_RESET, FLEET_STATE, LOOP_QOS, FleetLayout,
-                                  answer_reset, invalid_state_field, parse_fleet_reset,
-                                  reward_record, state_of, ticks_to_ns, ticks_to_stamp)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
+from quad_rl.ros.protocol import (CLOCK, FLEET_COMMAND, FLEET_DISTURBANCE, FLEET_DISTURBANCE_RESET,
+                                  FLEET_RESET, FLEET_REWARD, FLEET_REWARD_RESET, FLEET_STATE,
+                                  LOOP_QOS, LOOP_SUB_QOS, FleetLayout, answer_reset,
+                                  invalid_state_field, parse_fleet_reset, reward_record, state_of,
+                                  ticks_to_ns, ticks_to_stamp)
+from quad_rl.ros.runtime import (Complaints, one_torch_thread, run_node,
+                                 wait_for_known_subscribers, wall_timer)
 
 FLEET_PARAMS = ('vehicles', 'first_vehicle')
 
@@ -88,19 +89,19 @@ def screened(node: Node, layout: FleetLayout, data, last_ns: int, consequence: s
     try:
         t, indices, poses, twists = layout.decode_state(data)
     except ValueError as exc:
-        node.get_logger().error(f'{FLEET_STATE} rejected: {exc}: {consequence}')
+        node.complaints.error(f'{FLEET_STATE} rejected: {exc}: {consequence}')
         return None
     if t <= last_ns:
-        node.get_logger().warning(f'stale {FLEET_STATE}: header.stamp={t * 1e-9:.9f} s is not '
-                                  f'newer than the last (t={last_ns * 1e-9:.9f} s): '
-                                  f'{consequence}')
+        node.complaints.warning(f'stale {FLEET_STATE}: header.stamp={t * 1e-9:.9f} s is not '
+                                f'newer than the last (t={last_ns * 1e-9:.9f} s): '
+                                f'{consequence}')
         return None
     if not (np.isfinite(poses).all() and np.isfinite(twists).all()):
         row = int(np.flatnonzero(~(np.isfinite(poses).all(1) & np.isfinite(twists).all(1)))[0])
         name, values = invalid_state_field(poses[row].tolist(), twists[row].tolist())
-        node.get_logger().error(f'{FLEET_STATE} at t={t * 1e-9:.6f} s rejected: '
-                                f'{layout.frames[indices[row]]} {name}={values} is invalid: '
-                                f'expected finite numbers: {consequence}')
+        node.complaints.error(f'{FLEET_STATE} at t={t * 1e-9:.6f} s rejected: '
+                              f'{layout.frames[indices[row]]} {name}={values} is invalid: '
+                              f'expected finite numbers: {consequence}')
         return None
     return t, indices, poses, twists
 
@@ -110,6 +111,7 @@ class FleetSimulatorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('simulator', **kwargs)
+        self.complaints = Complaints(self)
         self.cfg = declare_config(self, SimConfig, read_only=True)
         self.fleet = declare_config(self, FleetConfig, read_only=True)
         self.node_cfg = declare_config(self, FleetSimulatorConfig, read_only=True)
@@ -126,10 +128,11 @@ class FleetSimulatorNode(Node):
         self._clock_pub = (self.create_publisher(Clock, CLOCK, LOOP_QOS)
                            if self.node_cfg.publish_clock else None)
         self._clock_msg = Clock()
-        self.create_subscription(JointState, FLEET_COMMAND, self._on_command, LOOP_QOS, raw=True)
+        self.create_subscription(JointState, FLEET_COMMAND, self._on_command, LOOP_SUB_QOS,
+                                 raw=True)
         if self.node_cfg.wait_for_disturbance:
             self.create_subscription(MultiDOFJointState, FLEET_DISTURBANCE, self._on_disturbance,
-                                     LOOP_QOS, raw=True)
+                                     LOOP_SUB_QOS, raw=True)
         self.create_service(SetParameters, FLEET_RESET, self._on_reset)
         self.get_logger().info(
             f'fleet simulator ready: {k} vehicles ({self.layout.vehicles[0]} .. '
@@ -174,20 +177,20 @@ class FleetSimulatorNode(Node):
         try:
             t, rad_s = self.layout.decode_command(data)
         except ValueError as exc:
-            self.get_logger().error(f'{FLEET_COMMAND} rejected: {exc}')
+            self.complaints.error(f'{FLEET_COMMAND} rejected: {exc}')
             return
         if not self._started.all():
-            self.get_logger().warning(f'{FLEET_COMMAND} before every vehicle was reset: ignored')
+            self.complaints.warning(f'{FLEET_COMMAND} before every vehicle was reset: ignored')
             return
         if t != now:
             kind = 'stale' if t < now else 'early'
-            self.get_logger().warning(f'{kind} {FLEET_COMMAND}: header.stamp={t * 1e-9:.9f} s, '
-                                      f'but the fleet is at t={now * 1e-9:.9f} s: ignored')
+            self.complaints.warning(f'{kind} {FLEET_COMMAND}: header.stamp={t * 1e-9:.9f} s, '
+                                    f'but the fleet is at t={now * 1e-9:.9f} s: ignored')
             return
         try:
             self._command = [sim.check_command(r) for sim, r in zip(self.sims, rad_s)]
         except ValueError as exc:
-            self.get_logger().error(f'{FLEET_COMMAND} for t={t * 1e-9:.6f} s rejected: {exc}')
+            self.complaints.error(f'{FLEET_COMMAND} for t={t * 1e-9:.6f} s rejected: {exc}')
             return
         self._try_step()
 
@@ -195,11 +198,11 @@ class FleetSimulatorNode(Node):
         try:
             t, indices, wrenches, winds = self.layout.decode_disturbance(data)
         except ValueError as exc:
-            self.get_logger().error(f'{FLEET_DISTURBANCE} rejected: {exc}')
+            self.complaints.error(f'{FLEET_DISTURBANCE} rejected: {exc}')
             return
         if not (np.isfinite(wrenches).all() and np.isfinite(winds).all()):
-            self.get_logger().error(f'{FLEET_DISTURBANCE} for t={t * 1e-9:.6f} s rejected: '
-                                    'expected finite forces, torques and winds')
+            self.complaints.error(f'{FLEET_DISTURBANCE} for t={t * 1e-9:.6f} s rejected: '
+                                  'expected finite forces, torques and winds')
             return
         for row, v in enumerate(indices):
             if t >= self._state_ns[v]:
@@ -255,16 +258,17 @@ class FleetRewardNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('reward', **kwargs)
+        self.complaints = Complaints(self)
         self.cfg = declare_config(self, RewardConfig, read_only=True)
         self.fleet = declare_config(self, FleetConfig, read_only=True)
         self.node_cfg = declare_config(self, FleetRewardConfig, read_only=True)
         reject_unknown_parameters(self)
         self.layout = FleetLayout(self.fleet.first_vehicle, self.fleet.vehicles)
         self.rewards = [MultiPidReward(self.cfg) for _ in range(self.fleet.vehicles)]
-        self._last_ns = -1
+        self._last_ns = 0  # every state is after it: a reset takes one control period
         self._reward_pub = self.create_publisher(JointState, FLEET_REWARD, LOOP_QOS)
         self._state_sub = self.create_subscription(MultiDOFJointState, FLEET_STATE,
-                                                   self._on_state, LOOP_QOS, raw=True)
+                                                   self._on_state, LOOP_SUB_QOS, raw=True)
         self._match_timer = wall_timer(self, 0.02, self._offer_reset)
         self.get_logger().info(f'fleet reward ready: {self.fleet.vehicles} vehicles, '
                                f'mode={self.cfg.mode}')
@@ -295,7 +299,7 @@ class FleetRewardNode(Node):
             records = [reward_record(self.rewards[v].step(poses[row, :3]))
                        for row, v in enumerate(indices)]
         except (ValueError, FloatingPointError) as exc:
-            self.get_logger().error(f'no reward for {FLEET_STATE} at t={t * 1e-9:.6f} s: {exc}')
+            self.complaints.error(f'no reward for {FLEET_STATE} at t={t * 1e-9:.6f} s: {exc}')
             return
         self._reward_pub.publish(self.layout.encode_reward(t, indices, records))
 
@@ -325,7 +329,7 @@ class FleetDisturbanceNode(DisturbanceNode):
         self._layouts: dict[str, FleetLayout] = {}
         self._pub = self.create_publisher(MultiDOFJointState, FLEET_DISTURBANCE, LOOP_QOS)
         self._state_sub = self.create_subscription(MultiDOFJointState, FLEET_STATE,
-                                                   self._on_state, LOOP_QOS, raw=True)
+                                                   self._on_state, LOOP_SUB_QOS, raw=True)
 
     def _parameter_values(self) -> dict:
         return {k: v for k, v in super()._parameter_values().items() if k not in FLEET_PARAMS}
@@ -363,7 +367,7 @@ class FleetDisturbanceNode(DisturbanceNode):
         try:
             layout = self._layout(data)
         except ValueError as exc:
-            self.get_logger().error(f'{FLEET_STATE} rejected: {exc}: no disturbance')
+            self.complaints.error(f'{FLEET_STATE} rejected: {exc}: no disturbance')
             return
         got = screened(self, layout, data, self._last_ns, 'no disturbance')
         if got is None:
@@ -385,9 +389,7 @@ def simulator_main(args=None):
 
 
 def reward_main(args=None):
-    import torch
-    torch.set_num_threads(1)
-    sys.exit(run_node(FleetRewardNode, args))
+    sys.exit(run_node(lambda: one_torch_thread(FleetRewardNode()), args))
 
 
 def disturbance_main(args=None):

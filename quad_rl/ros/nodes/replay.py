@@ -145,21 +145,24 @@ def main(argv=None, prog: str = 'replay') -> int:
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    node = Node('replay')
-    # Spun beside the replay, so that its parameter services (ros2 param get /replay ...)
-    # answer while it publishes.
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-
-    def spin():
-        try:
-            executor.spin()
-        except ExternalShutdownException:  # Ctrl-C: the main thread says so
-            pass
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    node = executor = spinner = None
     status = 0
     try:
+        # Inside the try: a Ctrl-C while the node is still being made (its parameter
+        # services already answer) ends it as quietly as one later (seen under load).
+        node = Node('replay')
+        # Spun beside the replay, so that its parameter services (ros2 param get /replay
+        # ...) answer while it publishes.
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+
+        def spin():
+            try:
+                executor.spin()
+            except ExternalShutdownException:  # Ctrl-C: the main thread says so
+                pass
+        spinner = threading.Thread(target=spin, daemon=True)
+        spinner.start()
         status = replay(args, node)
     except (BagError, ConfigError) as exc:
         node.get_logger().error(str(exc))
@@ -169,8 +172,11 @@ def main(argv=None, prog: str = 'replay') -> int:
             raise
         status = 130
     finally:
-        executor.shutdown()
-        spinner.join(timeout=5.0)
-        node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
+        if spinner is not None:
+            spinner.join(timeout=5.0)
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return status

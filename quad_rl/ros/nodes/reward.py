@@ -42,7 +42,6 @@ import sys
 from pathlib import Path
 
 import rclpy.logging
-import torch
 from nav_msgs.msg import Odometry
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
@@ -53,10 +52,11 @@ from quad_rl.config import ConfigError, field, first_line, require
 from quad_rl.files import write_atomically
 from quad_rl.reward import MultiPidReward, RewardConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
-from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, ODOM, REWARD,
-                                  REWARD_DESCRIPTION, REWARD_RESET, answer_reset, parse_reset,
-                                  reward_encoder, reward_record, screen_state)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
+from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, LOOP_SUB_QOS, ODOM,
+                                  REWARD, REWARD_DESCRIPTION, REWARD_RESET, answer_reset,
+                                  parse_reset, reward_encoder, reward_record, screen_state)
+from quad_rl.ros.runtime import (Complaints, one_torch_thread, run_node,
+                                 wait_for_known_subscribers, wall_timer)
 
 
 @dataclasses.dataclass
@@ -111,6 +111,7 @@ class RewardNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('reward', **kwargs)
+        self.complaints = Complaints(self)
         # Read-only: a reward that changed mid-run would make one run's rewards incomparable.
         self.cfg = declare_config(self, RewardConfig, read_only=True)
         self.node_cfg = declare_config(self, RewardNodeConfig, read_only=True)
@@ -121,13 +122,13 @@ class RewardNode(Node):
                               else None)
         if self._weights_path is not None and self._weights_path.exists():
             self._load_weights(self._weights_path)
-        self._last_stamp = -1
+        self._last_stamp = 0  # every state is after it: a reset takes one control period
         self._last_reset: dict | None = None
         self._saved = False
         self._encoder = reward_encoder()
         self._reward_pub = self.create_publisher(JointState, REWARD, LOOP_QOS)
         self._description_pub = self.create_publisher(String, REWARD_DESCRIPTION, LATCHED_QOS)
-        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS,
+        self._odom_sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_SUB_QOS,
                                                   raw=True)
         self._reset_service = None
         self._match_timer = wall_timer(self, 0.02, self._offer_reset)
@@ -143,6 +144,7 @@ class RewardNode(Node):
     # -- parameters and weights ------------------------------------------------------
 
     def _load_weights(self, path: Path) -> None:
+        import torch
         try:
             state = torch.load(path, map_location='cpu', weights_only=True)
             self.reward.load_state_dict(state)
@@ -165,6 +167,7 @@ class RewardNode(Node):
         state['learner']['pending_q'] = [q.tolist() for q in state['learner']['pending_q']]
         path = self._weights_path
         log = self._shutdown_safe_logger()
+        import torch
         try:
             write_atomically(path, lambda tmp: torch.save(state, tmp), sync=True)
         except OSError as exc:
@@ -211,14 +214,14 @@ class RewardNode(Node):
     def _on_odom(self, data: bytes) -> None:
         # A second simulator or a replay can send old states; a broken one never reaches the
         # evaluators.
-        t, pose, _, usable = screen_state(self.get_logger(), data, self._last_stamp, 'no reward')
-        self._last_stamp = max(self._last_stamp, t)
+        t, pose, _, usable = screen_state(self.complaints, data, self._last_stamp, 'no reward')
         if not usable:
             return
+        self._last_stamp = t
         try:
             out = self.reward.step(pose[:3])
         except (ValueError, FloatingPointError) as exc:
-            self.get_logger().error(f'no reward for the odom at t={t * 1e-9:.6f} s: {exc}')
+            self.complaints.error(f'no reward for the odom at t={t * 1e-9:.6f} s: {exc}')
             return
         self._reward_pub.publish(self._encoder.encode(t, reward_record(out)))
 
@@ -230,6 +233,4 @@ class RewardNode(Node):
 
 
 def main(args=None):
-    # One process per node and tensors of 5 tokens: a thread team only adds latency.
-    torch.set_num_threads(1)
-    sys.exit(run_node(RewardNode, args))
+    sys.exit(run_node(lambda: one_torch_thread(RewardNode()), args))

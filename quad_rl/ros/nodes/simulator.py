@@ -21,11 +21,12 @@ from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
 from quad_rl.ros import cdr
-from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS, ODOM,
-                                  ROTOR_CMD, ROTOR_SPEED, SIM_RESET, START_FIELDS, WIND, WRENCH,
-                                  answer_reset, decode_rotor_command, encode_state, parse_reset,
-                                  rotor_encoder, stamp_ns, ticks_to_ns, ticks_to_stamp)
-from quad_rl.ros.runtime import run_node, wait_for_known_subscribers
+from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS,
+                                  LOOP_SUB_QOS, ODOM, ROTOR_CMD, ROTOR_SPEED, SIM_RESET,
+                                  START_FIELDS, WIND, WRENCH, answer_reset, decode_rotor_command,
+                                  encode_state, parse_reset, rotor_encoder, stamp_ns, ticks_to_ns,
+                                  ticks_to_stamp)
+from quad_rl.ros.runtime import Complaints, run_node, wait_for_known_subscribers
 
 
 @dataclasses.dataclass
@@ -79,6 +80,7 @@ class SimulatorNode(Node):
         super().__init__('simulator', **kwargs)
         self.cfg = declare_config(self, SimConfig)
         self.node_cfg = declare_config(self, SimulatorNodeConfig, read_only=True)
+        self.complaints = Complaints(self)
         reject_unknown_parameters(self)
         self._pending_cfg: SimConfig | None = None
         runtime_parameters(self, [SimConfig], self._on_config_change)
@@ -95,12 +97,12 @@ class SimulatorNode(Node):
                            if self.node_cfg.publish_clock else None)
         self._episode_pub = self.create_publisher(String, EPISODE, LOOP_QOS)
         self._resets = 0
-        self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_QOS, raw=True)
+        self.create_subscription(JointState, ROTOR_CMD, self._on_command, LOOP_SUB_QOS, raw=True)
         if self.node_cfg.wait_for_disturbance:
             self.create_subscription(WrenchStamped, WRENCH,
-                                     lambda m: self._on_disturbance(self._wrench, m), LOOP_QOS)
+                                     lambda m: self._on_disturbance(self._wrench, m), LOOP_SUB_QOS)
             self.create_subscription(Vector3Stamped, WIND,
-                                     lambda m: self._on_disturbance(self._wind, m), LOOP_QOS)
+                                     lambda m: self._on_disturbance(self._wind, m), LOOP_SUB_QOS)
         self.create_service(SetParameters, SIM_RESET, self._on_reset)
         self._odom = cdr.OdometryEncoder(self.node_cfg.world_frame,
                                          body_frame(self.get_namespace()))
@@ -175,20 +177,20 @@ class SimulatorNode(Node):
         try:
             t, rad_s = decode_rotor_command(data)
         except ValueError as exc:
-            self.get_logger().error(f'rotor_cmd rejected: {exc}')
+            self.complaints.error(f'rotor_cmd rejected: {exc}')
             return
         if not self._episode_started:
-            self.get_logger().warning('rotor_cmd before the first reset: ignored')
+            self.complaints.warning('rotor_cmd before the first reset: ignored')
             return
         if t != now:
             kind = 'stale' if t < now else 'early'
-            self.get_logger().warning(f'{kind} rotor_cmd: header.stamp={t * 1e-9:.9f} s, but '
-                                      f'the current state is at t={now * 1e-9:.9f} s: ignored')
+            self.complaints.warning(f'{kind} rotor_cmd: header.stamp={t * 1e-9:.9f} s, but '
+                                    f'the current state is at t={now * 1e-9:.9f} s: ignored')
             return
         try:
             command = self.sim.check_command(rad_s)
         except ValueError as exc:
-            self.get_logger().error(f'rotor_cmd for t={t * 1e-9:.6f} s rejected: {exc}')
+            self.complaints.error(f'rotor_cmd for t={t * 1e-9:.6f} s rejected: {exc}')
             return
         # Only a valid command is kept: one waiting for its disturbance must not be replaced
         # by a rejected one, which would then be stepped.
@@ -205,8 +207,8 @@ class SimulatorNode(Node):
         for name, xyz in values.items():
             if not all(math.isfinite(v) for v in xyz):
                 topic = 'wrench' if isinstance(msg, WrenchStamped) else 'wind'
-                self.get_logger().error(f'disturbance/{topic} for t={t * 1e-9:.6f} s rejected: '
-                                        f'{name}={xyz} is invalid: expected finite numbers')
+                self.complaints.error(f'disturbance/{topic} for t={t * 1e-9:.6f} s rejected: '
+                                      f'{name}={xyz} is invalid: expected finite numbers')
                 return
         if t >= self._now():
             store[t] = msg
@@ -225,7 +227,7 @@ class SimulatorNode(Node):
                 self.sim.set_disturbance(force_n=[f.x, f.y, f.z], torque_nm=[tq.x, tq.y, tq.z],
                                          wind_mps=[w.x, w.y, w.z])
             except ValueError as exc:
-                self.get_logger().error(f'disturbance for t={now * 1e-9:.6f} s rejected: {exc}')
+                self.complaints.error(f'disturbance for t={now * 1e-9:.6f} s rejected: {exc}')
                 return
         command, self._command = self._command, None
         state = self.sim.advance(command)

@@ -9,7 +9,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.task import Future
 
-from quad_rl.ros.protocol import LOOP_QOS, ODOM, stamp_ns
+from quad_rl.ros.protocol import LOOP_SUB_QOS, ODOM, stamp_ns
 
 
 class TrajectoryRecorder(Node):
@@ -21,7 +21,7 @@ class TrajectoryRecorder(Node):
         self.rows: list[tuple[float, float, float, float]] = []
         self.arrival_s: list[float] = []  # monotonic wall time each state arrived
         self.done = Future()
-        self._sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_QOS)
+        self._sub = self.create_subscription(Odometry, ODOM, self._on_odom, LOOP_SUB_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
         self.arrival_s.append(time.monotonic())
