@@ -384,8 +384,12 @@ def test_an_interrupted_experiment_finishes_only_what_was_missing(ros_env, backe
 def ray_cluster(hosts, ros_env):
     """A Ray cluster on two of the namespace hosts: the head on host 0, a worker node on host
     1, one CPU each, with token authentication; yields its address and the environment to
-    run a driver with (on host 0, as a driver runs on a node of its cluster)."""
-    env = dict(ros_env, RAY_AUTH_MODE='token', RAY_USAGE_STATS_ENABLED='0')
+    run a driver with (on host 0, as a driver runs on a node of its cluster). The token is
+    the cluster's own, in the environment: ``ray start`` makes none, so on a machine without
+    ~/.ray/auth_token (a fresh one) a head started without it fails."""
+    import secrets
+    env = dict(ros_env, RAY_AUTH_MODE='token', RAY_AUTH_TOKEN=secrets.token_hex(32),
+               RAY_USAGE_STATS_ENABLED='0')
     ray = str(Path(sys.executable).parent / 'ray')
     address = f'{hosts.addresses[0]}:6379'
     for i, role in enumerate((['--head', '--port', '6379', '--include-dashboard', 'false'],

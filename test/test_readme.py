@@ -83,6 +83,9 @@ COMMANDS = {
     '[--no-restart] [--out runs/serve]': serves('serving /quad_0'),
     'quad-rl train --config RECIPE.yaml --graph external --namespaces /quad_0 /quad_1 '
     '/quad_2 [--peers ADDR ...]': not_cheap(TRAINS + ' over node sets on other hosts'),
+    'ray get-auth-token --generate > /dev/null': not_cheap(
+        "writes this host's ~/.ray/auth_token, which every Ray cluster started here then "
+        'wants; test_experiments.py gives its cluster a token of its own'),
     'RAY_AUTH_MODE=token ray start --head --port 6379 --num-cpus 2': not_cheap(
         'starts a Ray cluster head that outlives the command'),
     'RAY_AUTH_MODE=token ray start --address HEAD_IP:6379 --num-cpus 2': not_cheap(
