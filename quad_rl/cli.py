@@ -230,17 +230,16 @@ def _train(args) -> int:
         print('resumed with ' + ', '.join(f'{k} {a} -> {b}' for k, (a, b) in changes.items())
               + f' (recorded in {run_dir / "resumes.yaml"})')
     record = cfg.graph != 'in-process' and not args.no_record
-    if record and cfg.fleet_size:
-        raise ConfigError(f'fleet_size={cfg.fleet_size} records no bag yet: expected '
-                          '--no-record with fleets')
     recorder: contextlib.AbstractContextManager = contextlib.nullcontext()
+    bag = bag_name(run_dir)
     if record:
-        from quad_rl.ros.lockstep_env import env_namespaces
+        from quad_rl.ros.lockstep_env import recorded_topics
         from quad_rl.ros.recording import recording
         # A recorder that fails (its disk full) stops the run at its next step.
-        recorder = recording(env_namespaces(cfg), run_dir / 'bags',
-                             name=bag_name(run_dir), env=dict(os.environ),
-                             log_dir=run_dir / 'logs', on_failure=request_stop)
+        namespaces, topics = recorded_topics(cfg)
+        recorder = recording(namespaces, run_dir / 'bags', name=bag, topics=topics,
+                             env=dict(os.environ), log_dir=run_dir / 'logs',
+                             on_failure=request_stop)
     try:
         # Every loop topic of every env into one bag, started before the graph.
         with recorder:
@@ -259,7 +258,7 @@ def _train(args) -> int:
           f'{len(result["episodes"])} held-out seeds: mean distance over the last 5 s '
           f'{result["mean_distance_last_5s_m"]:.3f} m, crashes {result["crashes"]}')
     print(f'wrote {run_dir}/final.zip, eval.json, eval.png'
-          + (f', bags/{run_dir.name}/' if record else ''))
+          + (f', bags/{bag}/' if record else ''))
     print(cpu_share(started, cpu_before, f'{cfg.graph}, {cfg.n_envs} env(s)' + (
         f' in {cfg.n_envs // cfg.fleet_size} fleet(s) of {cfg.fleet_size}' if cfg.fleet_size
         else ', one node set each' if cfg.graph in ('composed', 'processes') else '')))

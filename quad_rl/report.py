@@ -42,16 +42,27 @@ class GraphData:
     reward_names: list = field(default_factory=list)
     target_m: tuple = DEFAULT_TARGET_M
     reward_mode: str = ''
+    rotor_commanded: bool = False  # a fleet's: the rotor_cmd speeds, not the simulator's
+
+
+REPORTED = ('odom', 'rotor_speed', 'reward', 'reward/description', 'disturbance/wrench',
+            'disturbance/wind')
+FLEET_REPORTED = ('fleet/state', 'fleet/rotor_cmd', 'fleet/reward',
+                  'fleet/reward/description', 'fleet/disturbance')
 
 
 def load(bag: Bag) -> dict[str, GraphData]:
-    """Everything a report needs, per namespace."""
+    """Everything a report needs, per namespace; a fleet's per vehicle (``/quad_<n>``), its
+    rotor speeds the commanded ones (a fleet's state does not carry them)."""
     graphs: dict[str, GraphData] = {}
+    fleets: dict[str, dict] = {}  # fleet namespace -> its reward description
     for topic, msgtype, stamp, data in bag.messages():
         ns, rel = split_topic(topic)
+        if rel in FLEET_REPORTED:
+            _load_fleet(graphs, fleets.setdefault(ns, {}), rel, stamp, bag.decode(data, msgtype))
+            continue
         g = graphs.setdefault(ns, GraphData())
-        if rel not in ('odom', 'rotor_speed', 'reward', 'reward/description',
-                       'disturbance/wrench', 'disturbance/wind'):
+        if rel not in REPORTED:
             continue
         msg = bag.decode(data, msgtype)
         if rel == 'odom':
@@ -68,12 +79,7 @@ def load(bag: Bag) -> dict[str, GraphData]:
                 g.reward.t.append(stamp)
                 g.reward.v.append(list(msg.position))
         elif rel == 'reward/description':
-            try:
-                info = json.loads(msg.data)
-                g.target_m = tuple(info['parameters']['target_position_m'])
-                g.reward_mode = info.get('mode', '')
-            except (ValueError, KeyError, TypeError):
-                pass
+            _describe(g, msg.data)
         elif rel == 'disturbance/wrench':
             f = msg.wrench.force
             g.force.t.append(stamp)
@@ -82,7 +88,66 @@ def load(bag: Bag) -> dict[str, GraphData]:
             w = msg.vector
             g.wind.t.append(stamp)
             g.wind.v.append((w.x, w.y, w.z))
+    for fleet in fleets.values():
+        for vehicle in fleet.get('vehicles', []):
+            if vehicle in graphs:
+                _describe(graphs[vehicle], fleet['description'])
     return {ns: g for ns, g in graphs.items() if g.position.t or g.reward.t}
+
+
+def _describe(g: GraphData, text: str) -> None:
+    """The target and reward mode of a reward description (JSON)."""
+    try:
+        info = json.loads(text)
+        g.target_m = tuple(info['parameters']['target_position_m'])
+        g.reward_mode = info.get('mode', '')
+    except (ValueError, KeyError, TypeError):
+        pass
+
+
+def _load_fleet(graphs: dict[str, GraphData], fleet: dict, rel: str, stamp: int, msg) -> None:
+    """One fleet message into its vehicles' series."""
+    def vehicle(name: str) -> GraphData:
+        return graphs.setdefault('/' + name.split('/')[0], GraphData())
+    if rel == 'fleet/state':
+        for name, tf in zip(msg.joint_names, msg.transforms):
+            g = vehicle(name)
+            g.position.t.append(stamp)
+            g.position.v.append((tf.translation.x, tf.translation.y, tf.translation.z))
+    elif rel == 'fleet/rotor_cmd':
+        speeds = np.asarray(msg.velocity, float)
+        for k in range(0, len(msg.name) - 3, 4):
+            g = vehicle(msg.name[k])
+            g.rotor_commanded = True
+            g.rotor.t.append(stamp)
+            g.rotor.v.append(float(np.mean(speeds[k:k + 4])) if len(speeds) >= k + 4
+                             else np.nan)
+    elif rel == 'fleet/reward':  # quad_<n>/<reward record name> per listed vehicle
+        records: dict[str, tuple[list, list]] = {}
+        for name, value in zip(msg.name, msg.position):
+            names, values = records.setdefault(name.split('/')[0], ([], []))
+            names.append(name.partition('/')[2])
+            values.append(value)
+        for name, (names, values) in records.items():
+            g = vehicle(name)
+            if not g.reward_names:
+                g.reward_names = names
+            if names == g.reward_names:
+                g.reward.t.append(stamp)
+                g.reward.v.append(values)
+    elif rel == 'fleet/reward/description':
+        try:
+            fleet['vehicles'] = ['/' + v for v in json.loads(msg.data)['vehicles']]
+            fleet['description'] = msg.data
+        except (ValueError, KeyError, TypeError):
+            pass
+    else:  # fleet/disturbance: wrench force, wind in twist.linear
+        for name, wrench, twist in zip(msg.joint_names, msg.wrench, msg.twist):
+            g = vehicle(name)
+            g.force.t.append(stamp)
+            g.force.v.append((wrench.force.x, wrench.force.y, wrench.force.z))
+            g.wind.t.append(stamp)
+            g.wind.v.append((twist.linear.x, twist.linear.y, twist.linear.z))
 
 
 def _windows(bag: Bag, graphs: dict[str, GraphData]) -> list[dict]:
@@ -270,7 +335,8 @@ def episode_figure(g: GraphData, w: dict):
     ax.legend(fontsize=7)
     t, rotor = g.rotor.arrays(start, stop)
     axes[0, 1].plot(t, rotor)
-    axes[0, 1].set(ylabel='[rad/s]', title='mean rotor speed')
+    axes[0, 1].set(ylabel='[rad/s]', title='mean rotor speed'
+                   + (' (commanded)' if g.rotor_commanded else ''))
     if rewarded:
         _reward_panels(g, start, stop, axes[1, 0], axes[1, 1], axes[2, 0])
     else:

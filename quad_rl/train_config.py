@@ -35,7 +35,7 @@ class TrainConfig:
     fleet_size: int = field(0, 'Over the graph: 0 = one node set per env (the per-vehicle '
                             'protocol); K >= 1 = fleets of K vehicles, one node set each '
                             '(/fleet_0, /fleet_1, ...), every step one message per hop for '
-                            'the whole fleet; n_envs must be a multiple of K. No bag yet.')
+                            'the whole fleet; n_envs must be a multiple of K.')
     namespaces: list = field([], "The namespaces of the envs' node sets, one per env (empty: "
                              '/quad_0 .. /quad_<n_envs-1>); e.g. those that quad-rl serve '
                              'runs on other hosts, for graph external.')

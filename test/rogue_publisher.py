@@ -28,7 +28,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from quad_rl.ros import cdr
+from quad_rl import cdr
 from quad_rl.ros.protocol import LOOP_QOS, ODOM, ROTOR_CMD, decode_state, rotor_encoder
 
 NAN = float('nan')

@@ -470,6 +470,65 @@ def test_the_index_says_which_episodes_and_states_a_late_recorder_missed():
         'first recorded episode start are in no episode; 2 state(s) are missing')
 
 
+def test_a_fleets_index_has_each_vehicles_episodes_states_and_outcome():
+    import numpy as np
+
+    from quad_rl import cdr
+    from quad_rl.bags.index import EpisodeIndex, describe_missed
+    store = typestore()
+    String = store.types['std_msgs/msg/String']
+    dt = 33_333_333
+
+    def record(**info):
+        return bytes(store.serialize_cdr(String(data=json.dumps(info)), 'std_msgs/msg/String'))
+
+    def state(tick, vehicles):
+        enc = cdr.MultiDofEncoder([f'{v}/base_link' for v in vehicles], 'world',
+                                  ('transforms', 'twist'))
+        n = len(vehicles)
+        return enc.encode(tick * dt, transforms=np.zeros((n, 7)), twist=np.zeros((n, 6)))
+    # quad_0 and quad_1 start at tick 1; quad_1 ends at tick 4 (no command for it) and starts
+    # again at tick 5, in a state that lists it alone; commands at ticks 1-3 and 5-7, so the
+    # bag stops while both run (the last states got a command).
+    messages = [('episode', 1, record(vehicles=['quad_0', 'quad_1'], episode=[0, 0],
+                                      seed=[11, 12], position_m=[[0, 0, 0.1]] * 2,
+                                      start_stamp_ns=1 * dt)),
+                ('state', 1, state(1, ['quad_0', 'quad_1']))]
+    both = ['quad_0', 'quad_1']
+    for tick in (2, 3, 4):
+        messages += [('rotor_cmd', tick - 1, b''), ('state', tick, state(tick, both))]
+    messages += [('episode', 5, record(vehicles=['quad_1'], episode=[1], seed=[13],
+                                       position_m=[[0, 0, 0.1]], start_stamp_ns=5 * dt)),
+                 ('state', 5, state(5, ['quad_1']))]
+    for tick in (6, 7):
+        messages += [('rotor_cmd', tick - 1, b''), ('state', tick, state(tick, both))]
+    messages.append(('rotor_cmd', 7, b''))
+    whole, late = EpisodeIndex(), EpisodeIndex()
+    for rel, tick, data in messages:
+        for index in (whole, late):
+            if index is whole or tick != 3:  # the late one loses tick 3's messages
+                index.observe(f'/fleet_0/fleet/{rel}', tick * dt, data)
+    rows = [(e['namespace'], e['episode'], e['seed'], e['states'], e['end_ns'] // dt,
+             e['outcome'], e['fleet']) for e in whole.entries()]
+    assert rows == [('/quad_0', 0, 11, 6, 7, 'cut short', '/fleet_0'),
+                    ('/quad_1', 0, 12, 4, 4, 'ended', '/fleet_0'),
+                    ('/quad_1', 1, 13, 3, 7, 'cut short', '/fleet_0')]
+    assert whole.missed() == {}
+    # The states missing are the fleet's (one fleet/state message lost), not each vehicle's.
+    assert late.missed() == {'/fleet_0': {'episodes': [], 'states_outside_episodes': 0,
+                                          'states_missing': 1}}
+    assert describe_missed(late.missed()) == [
+        '/fleet_0: 1 state(s) are missing (the recorder joined late or fell behind: a graph '
+        'that waits for recorder/matched is recorded whole)']
+    # An end record of the learner names each vehicle's episode by its start.
+    whole.observe('/fleet_0/fleet/episode', 7 * dt, record(
+        vehicles=['quad_0', 'quad_1'], start_stamp_ns=[1 * dt, 5 * dt], end_stamp_ns=7 * dt,
+        outcome='cut short', reason='/fleet_0/simulator went quiet'))
+    assert [(e['outcome'], e.get('reason')) for e in whole.entries()] == [
+        ('cut short', '/fleet_0/simulator went quiet'), ('ended', None),
+        ('cut short', '/fleet_0/simulator went quiet')]
+
+
 def test_bag_error_for_a_missing_folder(tmp_path):
     with pytest.raises(BagError, match='does not exist'):
         Bag(tmp_path / 'nope')

@@ -16,7 +16,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from quad_rl.ros import cdr  # noqa: E402
+from quad_rl import cdr  # noqa: E402
 from quad_rl.ros.protocol import REWARD_NAMES, ROTOR_NAMES  # noqa: E402
 
 NAN, INF = float('nan'), float('inf')

@@ -170,3 +170,67 @@ def test_ppo_over_two_fleets_of_two_learns_what_four_in_process_envs_learn(ros_e
     params = [PPO.load(str(run / 'final.zip'), device='cpu').policy.state_dict()
               for run in runs.values()]
     assert all((params[0][k] == params[1][k]).all() for k in params[0])
+
+
+@pytest.mark.slow
+def test_a_fleet_run_records_a_bag_that_decodes_whole_with_every_vehicles_episodes(
+        ros_env, tmp_path):
+    import csv
+    import subprocess
+    from collections import Counter
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from quad_rl.bags.reader import Bag
+    from quad_rl.ros.graph import node_executable
+    config = tmp_path / 'train.yaml'
+    # Episodes of at most 15 steps: every vehicle ends several, at steps of its own.
+    config.write_text('algo: ppo\nnormalize: false\ncheckpoint_every_steps: 512\n'
+                      'task: {episode_s: 0.5}\neval_seeds: [10000]\n'
+                      'hyperparameters: {n_steps: 64, batch_size: 64}\n')
+    quad_rl = str(node_executable('quad-rl'))
+    proc = subprocess.run([quad_rl, 'train', '--config', str(config), '--graph', 'processes',
+                           '--n-envs', '4', '--fleet-size', '2', '--steps', '512', '--out',
+                           str(tmp_path)], env=ros_env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert 'layout: processes, 4 env(s) in 2 fleet(s) of 2; CPU ' in proc.stdout
+    run = next(tmp_path.glob('hover__*'))
+    bag = run / 'bags' / run.name
+    # mcap's own ROS 2 decoder, from the schemas in the bag, decodes every message; the
+    # states it reads list each vehicle as often as the index counts its states.
+    states, topics = Counter(), Counter()
+    for path in sorted(bag.glob('*.mcap')):
+        with open(path, 'rb') as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages():
+                topics[channel.topic] += 1
+                if channel.topic.endswith('/fleet/state'):
+                    states.update(name.split('/')[0] for name in msg.joint_names)
+    assert {t for t in topics} == {f'/fleet_{j}/fleet/{rel}' for j in range(2) for rel in (
+        'state', 'rotor_cmd', 'reward', 'reward/description', 'episode')}
+    with Bag(bag) as b:
+        episodes = b.episodes()
+        assert b.missed() == {}
+    vehicles = sorted({e['namespace'] for e in episodes})
+    assert vehicles == [f'/quad_{i}' for i in range(4)]
+    for v in vehicles:
+        mine = [e for e in episodes if e['namespace'] == v]
+        assert [e['episode'] for e in mine] == list(range(len(mine))) and len(mine) >= 4
+        assert sum(e['states'] for e in mine) == states[v.strip('/')]
+        # Each episode is its reset state and its steps: 512 steps over 4 vehicles.
+        assert sum(e['states'] - 1 for e in mine) == 128
+        assert {e['outcome'] for e in mine} == {'ended'}
+        assert len({e['start_ns'] for e in mine}) == len(mine)
+    # The report: a row per vehicle and episode, with its distance and its return.
+    out = tmp_path / 'report'
+    proc = subprocess.run([quad_rl, 'report', str(bag), '--out', str(out)], env=ros_env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    with open(out / 'summary.csv') as f:
+        rows = [r for r in csv.DictReader(f) if r['episode'] != 'overall']
+    assert [(r['namespace'], int(r['episode'])) for r in rows] == [
+        (e['namespace'], e['episode']) for e in episodes]
+    assert all(float(r['distance_start_m']) > 0 and np.isfinite(float(r['return']))
+               and float(r['rotor_speed_mean_rad_s']) > 0 for r in rows)

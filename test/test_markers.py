@@ -19,7 +19,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from quad_rl.ros.cdr import OdometryEncoder
+from quad_rl.cdr import OdometryEncoder
 from quad_rl.ros.graph import node_executable, params_args
 from quad_rl.ros.nodes.simulator import body_frame
 from quad_rl.ros.protocol import LATCHED_QOS, LOOP_QOS, ns_to_stamp, stamp_ns

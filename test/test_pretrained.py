@@ -91,7 +91,7 @@ def free_port() -> int:
 
 @pytest.mark.slow
 def test_fly_view_serves_the_flight_to_foxglove_at_real_time(ros_env, tmp_path):
-    from quad_rl.ros.cdr import decode_odometry
+    from quad_rl.cdr import decode_odometry
     port = free_port()
     out = tmp_path / 'fly'
     proc = subprocess.Popen([sys.executable, '-m', 'quad_rl.cli', 'fly', '--policy', 'robust',

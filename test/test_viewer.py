@@ -17,7 +17,7 @@ import pytest
 from foxglove_client import FoxgloveClient
 from quad_rl.bags.topics import LOOP_TOPICS
 from quad_rl.paths import share_dir
-from quad_rl.ros.cdr import decode_odometry
+from quad_rl.cdr import decode_odometry
 from quad_rl.ros.graph import fly_over_topics, node_executable, params_args
 from quad_rl.ros.nodes.recorder import message_class
 from quad_rl.ros.nodes.viewer import FORWARDED

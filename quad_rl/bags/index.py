@@ -1,5 +1,6 @@
 """The episode index of a bag: each namespace's episodes, built from the ``episode``, ``odom``
-and ``rotor_cmd`` messages, stored as JSON in metadata.yaml's ``custom_data``, and the
+and ``rotor_cmd`` messages (a fleet's from ``fleet/episode``, ``fleet/state`` and
+``fleet/rotor_cmd``, per vehicle), stored as JSON in metadata.yaml's ``custom_data``, and the
 selection of episodes from it."""
 
 from __future__ import annotations
@@ -8,12 +9,16 @@ import bisect
 import json
 from array import array
 
-from quad_rl.bags.topics import BagError, split_topic, string_data
+from quad_rl.bags.topics import (BagError, fleet_episode_records, fleet_vehicles, split_topic,
+                                 string_data)
 
 EPISODES_KEY = 'quad_rl.episodes'
 """The ``custom_data`` key of the index in metadata.yaml."""
 MISSED_KEY = 'quad_rl.missed'
 """The ``custom_data`` key of what the recorder missed (:meth:`EpisodeIndex.missed`)."""
+INDEXED_TOPICS = ('episode', 'odom', 'rotor_cmd', 'fleet/episode', 'fleet/state',
+                  'fleet/rotor_cmd')
+"""The relative topics :meth:`EpisodeIndex.observe` reads."""
 
 
 class EpisodeIndex:
@@ -21,37 +26,60 @@ class EpisodeIndex:
     states and the ``rotor_cmd`` commands. Topics of one graph arrive in any order relative to
     each other, so states are assigned to episodes by stamp when the index is read. An
     end record (:func:`~quad_rl.bags.topics.episode_end_record`) on ``episode`` sets its
-    episode's outcome."""
+    episode's outcome. A fleet's vehicles are indexed as graphs of their own, ``/quad_<n>``:
+    their episodes from the fleet's ``fleet/episode`` records, their states from the
+    ``fleet/state`` messages that list them, and their commands are the fleet's (one for
+    all); the states missing are counted on the fleet's namespace, whose every
+    ``fleet/state`` is one control period after the one before."""
 
     def __init__(self):
         self._starts: dict[str, list[dict]] = {}
         self._ends: dict[str, dict[int, dict]] = {}
         self._states: dict[str, array] = {}
         self._commands: dict[str, array] = {}
+        # Sim time of every state message of a graph (odom) or a fleet (fleet/state), for
+        # the states missing; which fleet each vehicle of a fleet/state is in.
+        self._streams: dict[str, array] = {}
+        self._fleet_of: dict[str, str] = {}
 
     def observe(self, topic: str, stamp_ns: int, data) -> None:
         ns, rel = split_topic(topic)
-        if rel == 'episode':
+        if rel in ('episode', 'fleet/episode'):
             try:
                 info = json.loads(string_data(data))
-                if 'outcome' in info:
-                    self._ends.setdefault(ns, {})[int(info['start_stamp_ns'])] = {
-                        'outcome': str(info['outcome']), 'reason': str(info.get('reason', ''))}
-                    return
-                self._starts.setdefault(ns, []).append(
-                    {'episode': int(info['episode']), 'seed': info.get('seed'),
-                     'position_m': info.get('position_m'),
-                     'start_ns': int(info['start_stamp_ns'])})
+                for vehicle, record in (fleet_episode_records(info) if rel == 'fleet/episode'
+                                        else [(ns, info)]):
+                    self._record(vehicle, record)
             except (ValueError, KeyError, TypeError):
                 pass  # not ours: no index entry
         elif rel == 'odom':
             self._states.setdefault(ns, array('q')).append(stamp_ns)
-        elif rel == 'rotor_cmd':
+            self._streams.setdefault(ns, array('q')).append(stamp_ns)
+        elif rel == 'rotor_cmd' or rel == 'fleet/rotor_cmd':
             self._commands.setdefault(ns, array('q')).append(stamp_ns)
+        elif rel == 'fleet/state':
+            try:
+                vehicles = fleet_vehicles(data)
+            except ValueError:
+                return  # a broken message is in no episode
+            for vehicle in vehicles:
+                self._fleet_of[vehicle] = ns
+                self._states.setdefault(vehicle, array('q')).append(stamp_ns)
+            self._streams.setdefault(ns, array('q')).append(stamp_ns)
+
+    def _record(self, ns: str, info: dict) -> None:
+        if 'outcome' in info:
+            self._ends.setdefault(ns, {})[int(info['start_stamp_ns'])] = {
+                'outcome': str(info['outcome']), 'reason': str(info.get('reason', ''))}
+            return
+        self._starts.setdefault(ns, []).append(
+            {'episode': int(info['episode']), 'seed': info.get('seed'),
+             'position_m': info.get('position_m'), 'start_ns': int(info['start_stamp_ns'])})
 
     def entries(self) -> list[dict]:
         """One dict per episode: namespace, episode, seed, position_m (start), start_ns,
-        end_ns (its last state), states, outcome. The outcome is what a bag can know: 'ended'
+        end_ns (its last state), states, outcome, and for a fleet's vehicle its fleet's
+        namespace as ``fleet``. The outcome is what a bag can know: 'ended'
         when the episode's last state got no command (the learner ended it: terminated,
         truncated or done), 'cut short' when it did (the bag stopped while it ran on); an end
         record's outcome (and its reason, as ``reason``) wins over both."""
@@ -59,7 +87,7 @@ class EpisodeIndex:
         for ns, starts in sorted(self._starts.items()):
             starts = sorted(starts, key=lambda e: e['start_ns'])
             states = sorted(self._states.get(ns, ()))
-            commands = set(self._commands.get(ns, ()))
+            commands = set(self._commands.get(self._fleet_of.get(ns, ns), ()))
             for i, e in enumerate(starts):
                 stop = starts[i + 1]['start_ns'] if i + 1 < len(starts) else None
                 lo = bisect.bisect_left(states, e['start_ns'])
@@ -68,6 +96,8 @@ class EpisodeIndex:
                 cut = stop is None and end in commands
                 entry = {'namespace': ns, **e, 'end_ns': end, 'states': hi - lo,
                          'outcome': 'cut short' if cut else 'ended'}
+                if ns in self._fleet_of:  # its messages are its fleet's
+                    entry['fleet'] = self._fleet_of[ns]
                 record = self._ends.get(ns, {}).get(e['start_ns'])
                 if record is not None:
                     entry['outcome'] = record['outcome']
@@ -85,11 +115,12 @@ class EpisodeIndex:
         is one control period after the one before it, across resets too; the period is
         the smallest step between recorded states)."""
         out = {}
-        for ns in sorted(set(self._starts) | set(self._states)):
+        for ns in sorted(set(self._starts) | set(self._states) | set(self._streams)):
             numbers = {e['episode'] for e in self._starts.get(ns, [])}
             states = sorted(set(self._states.get(ns, ())))
             first = min((e['start_ns'] for e in self._starts.get(ns, [])), default=None)
-            steps = [b - a for a, b in zip(states, states[1:])]
+            stream = sorted(set(self._streams.get(ns, ())))
+            steps = [b - a for a, b in zip(stream, stream[1:])]
             dt = min(steps, default=0)
             missed = {
                 'episodes': sorted(set(range(max(numbers) + 1)) - numbers) if numbers else [],

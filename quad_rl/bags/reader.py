@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Iterable
 
-from quad_rl.bags.index import EPISODES_KEY, MISSED_KEY, EpisodeIndex
+from quad_rl.bags.index import EPISODES_KEY, INDEXED_TOPICS, MISSED_KEY, EpisodeIndex
 from quad_rl.bags.repair import reindex
 from quad_rl.bags.topics import BagError, split_topic, typestore
 from quad_rl.config import first_line
@@ -84,7 +84,7 @@ class Bag:
         if self._index is None:
             self._index = EpisodeIndex()
             wanted = [c for c in self.reader.connections
-                      if split_topic(c.topic)[1] in ('episode', 'odom', 'rotor_cmd')]
+                      if split_topic(c.topic)[1] in INDEXED_TOPICS]
             for c, stamp, data in self._iter(wanted):
                 self._index.observe(c.topic, stamp, data)
         return rebuild(self._index)

@@ -20,11 +20,22 @@ LOOP_TOPICS = {
     'episode': 'std_msgs/msg/String',
 }
 """Relative loop topic -> type: what the recorder records by default."""
+FLEET_TOPICS = {
+    'fleet/state': 'sensor_msgs/msg/MultiDOFJointState',
+    'fleet/rotor_cmd': 'sensor_msgs/msg/JointState',
+    'fleet/reward': 'sensor_msgs/msg/JointState',
+    'fleet/reward/description': 'std_msgs/msg/String',
+    'fleet/disturbance': 'sensor_msgs/msg/MultiDOFJointState',
+    'fleet/episode': 'std_msgs/msg/String',
+}
+"""Relative topic -> type of a fleet's loop (quad_rl.ros.protocol's fleet protocol): what a
+fleet run records in each /fleet_<j>. Each message lists the vehicles it is about."""
 OTHER_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock'}
 """Known topics that are not recorded by default (replay makes /clock from bag time)."""
-STAMPED_TYPES = {t for t in LOOP_TOPICS.values() if t != 'std_msgs/msg/String'}
+STAMPED_TYPES = {t for t in (*LOOP_TOPICS.values(), *FLEET_TOPICS.values())
+                 if t != 'std_msgs/msg/String'}
 """Types whose first field is a std_msgs/Header: their bag time is the header stamp."""
-LATCHED_TOPICS = {'reward/description'}
+LATCHED_TOPICS = {'reward/description', 'fleet/reward/description'}
 
 
 class BagError(RuntimeError):
@@ -38,11 +49,15 @@ def typestore():
 
 
 def split_topic(name: str) -> tuple[str, str]:
-    """('/ns', 'odom') for '/ns/odom'; ('', name) for a topic that is not a loop topic."""
-    for rel in sorted(LOOP_TOPICS, key=len, reverse=True):
+    """('/ns', 'odom') for '/ns/odom', ('/fleet_0', 'fleet/state') for '/fleet_0/fleet/state';
+    ('', name) for a topic that is not a loop topic."""
+    for rel in _BY_LENGTH:
         if name == f'/{rel}' or name.endswith(f'/{rel}'):
             return name[:-len(rel) - 1], rel
     return '', name
+
+
+_BY_LENGTH = sorted([*LOOP_TOPICS, *FLEET_TOPICS], key=len, reverse=True)
 
 
 def header_stamp_ns(data) -> int:
@@ -66,10 +81,45 @@ def episode_end_record(start_stamp_ns: int, end_stamp_ns: int, outcome: str,
                        'reason': reason})
 
 
+def fleet_episode_records(info: dict) -> list[tuple[str, dict]]:
+    """A ``fleet/episode`` record as ('/<vehicle>', ``episode`` record) pairs: a fleet record
+    lists its vehicles and holds one value per vehicle of each per-vehicle field (the start
+    stamp of a start record is the fleet's, one for all). A KeyError, TypeError or
+    ValueError for a record that is not one."""
+    vehicles = info['vehicles']
+    per_vehicle = [k for k in ('episode', 'seed', 'position_m') if k in info]
+    if 'outcome' in info:
+        per_vehicle.append('start_stamp_ns')
+    for key in per_vehicle:
+        if len(info[key]) != len(vehicles):
+            raise ValueError(f'fleet/episode {key} has {len(info[key])} values for '
+                             f'{len(vehicles)} vehicles')
+    return [(f'/{str(v).strip("/")}', {**info, **{k: info[k][i] for k in per_vehicle}})
+            for i, v in enumerate(vehicles)]
+
+
 def episode_record_stamp_ns(info: dict) -> int:
     """The bag time of an ``episode`` record: its episode's start, or for an end record, the
     episode's last state."""
     return int(info.get('end_stamp_ns', info['start_stamp_ns']))
+
+
+def fleet_vehicles(data) -> list[str]:
+    """'/quad_<n>' of each vehicle a fleet/state message lists (its joint names, the body
+    frames quad_<n>/base_link), read from the CDR bytes; the names of a layout seen before
+    are matched, not decoded (a fleet's steps all list the same vehicles)."""
+    for prefix, vehicles in _FLEET_LAYOUTS:
+        if data[12:12 + len(prefix)] == prefix:
+            return vehicles
+    from quad_rl.cdr import multi_dof_names
+    names, end = multi_dof_names(data, 'fleet/state')
+    vehicles = ['/' + name.split('/')[0] for name in names]
+    if len(_FLEET_LAYOUTS) < 64:
+        _FLEET_LAYOUTS.append((bytes(data[12:end]), vehicles))
+    return vehicles
+
+
+_FLEET_LAYOUTS: list[tuple[bytes, list[str]]] = []
 
 
 def default_bag_name() -> str:

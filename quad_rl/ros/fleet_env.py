@@ -5,18 +5,21 @@ what a DummyVecEnv of F K in-process HoverEnvs returns, step for step."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 import rclpy
 from gymnasium.utils import seeding
+from rclpy.duration import Duration
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState, MultiDOFJointState
 from stable_baselines3.common.vec_env import VecEnv
 from rcl_interfaces.srv import SetParameters
+from std_msgs.msg import String
 
 from quad_rl.hover_env import HoverTask, HoverTaskConfig
 from quad_rl.physics import SimConfig
@@ -24,11 +27,12 @@ from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.nodes.fleet import FleetDisturbanceNode, FleetRewardNode, FleetSimulatorNode
 from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
-from quad_rl.ros.protocol import (FLEET_COMMAND, FLEET_DISTURBANCE_RESET, FLEET_RESET,
-                                  FLEET_REWARD, FLEET_REWARD_RESET, FLEET_STATE, LOOP_QOS,
+from quad_rl.ros.protocol import (FLEET_COMMAND, FLEET_DISTURBANCE_RESET, FLEET_EPISODE,
+                                  FLEET_RESET, FLEET_REWARD, FLEET_REWARD_RESET, FLEET_STATE,
+                                  LOOP_QOS,
                                   LOOP_SUB_QOS, REWARD_NAMES, FleetLayout, call_in_order,
                                   fleet_namespace, fleet_reset_request, state_of)
-from quad_rl.ros.runtime import Complaints
+from quad_rl.ros.runtime import Complaints, wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
 
 FLEET_NODES = {'simulator': FleetSimulatorNode, 'reward': FleetRewardNode,
@@ -81,6 +85,9 @@ class FleetLink(PeerWaits):
                            None if log_dir is None else log_dir / namespace.strip('/'),
                            nodes=FLEET_NODES, executables=FLEET_EXECUTABLES)
         self._command_pub = self.node.create_publisher(JointState, FLEET_COMMAND, LOOP_QOS)
+        self._episode_pub = self.node.create_publisher(String, FLEET_EPISODE, LOOP_QOS)
+        self._starts = np.full(count, -1, np.int64)  # each vehicle's episode start stamp
+        self._end_records = False
         self._state_sub = self.node.create_subscription(
             MultiDOFJointState, FLEET_STATE, self._on_state, LOOP_SUB_QOS, raw=True)
         self._reward_sub = self.node.create_subscription(
@@ -171,11 +178,13 @@ class FleetLink(PeerWaits):
         simulator); returns their initial (poses, twists, reward records). A restarted
         simulator is given ``after_stamp_ns``, the newest stamp its peers saw, to go on
         from."""
+        # A recorder (or monitor) that joined gets the commands from the episodes' first.
+        wait_for_known_subscribers(self.node, (self._command_pub,))
         # The observers together, then the simulator, whose state starts the episodes.
         stages = [[(c, fleet_reset_request(indices, seeds, episodes))
                    for c in self._resets[:-1]],
-                  [(self._resets[-1], fleet_reset_request(indices, seeds, positions=positions,
-                                                          after_stamp_ns=after_stamp_ns))]]
+                  [(self._resets[-1], fleet_reset_request(indices, seeds, episodes, positions,
+                                                          after_stamp_ns))]]
         done, calls = call_in_order(self.node, stages, self.answer_timeout_s, 3)
         try:
             self._wait(done, 'the answers of the fleet reset services', busy_s=2.0,
@@ -186,7 +195,22 @@ class FleetLink(PeerWaits):
                     call.cancel()
         self._waiting = Future()
         done.result()
-        return self._await_state(indices)
+        got = self._await_state(indices)
+        self._starts[list(indices)] = self._stamp
+        return got
+
+    def cut_short(self, reason: str) -> None:
+        """Publish the end record of every running episode of the fleet (a node went quiet),
+        so the bag shows their outcome."""
+        running = [i for i in range(self.count) if self._starts[i] >= 0]
+        if running:
+            self._episode_pub.publish(String(data=json.dumps({
+                'vehicles': [self.layout.vehicles[i] for i in running],
+                'start_stamp_ns': [int(self._starts[i]) for i in running],
+                'end_stamp_ns': int(max(self._last_ns, self._starts.max())),
+                'outcome': 'cut short', 'reason': reason})))
+            self._starts[:] = -1
+            self._end_records = True
 
     def last_state(self, vehicle: int) -> tuple:
         """(pose, twist) of a vehicle's newest state the learner took."""
@@ -216,6 +240,10 @@ class FleetLink(PeerWaits):
                                  resend=lambda: self._command_pub.publish(command))
 
     def close(self) -> None:
+        if self.node is not None and self._end_records and self.context.ok():
+            # An end record must reach the recorder before this node goes (Fast DDS acks on
+            # its heartbeat period, so this may take the whole second).
+            self._episode_pub.wait_for_all_acked(Duration(seconds=1.0))
         if self.node is not None:
             self.peers.close()
             self.executor.shutdown()
@@ -317,6 +345,7 @@ class FleetVecEnv(VecEnv):
             try:
                 poses, twists, records = link.receive()
             except NodeLost as exc:
+                link.cut_short(str(exc))
                 self._lost(link, exc)
                 for i in envs:  # every episode of the fleet is cut short
                     infos[i] = dict(self.tasks[i].info(state_of(*link.last_state(i - link.first))),

@@ -17,14 +17,14 @@ from rclpy.task import Future
 from stable_baselines3.common.vec_env import DummyVecEnv
 from std_msgs.msg import String
 
-from quad_rl.bags.topics import episode_end_record
+from quad_rl.bags.topics import FLEET_TOPICS, episode_end_record
 from quad_rl.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
 from quad_rl.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
-                                  LockstepClient, env_namespace, state_of)
+                                  LockstepClient, env_namespace, fleet_namespace, state_of)
 from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.train_config import TrainConfig
 
@@ -331,6 +331,15 @@ class LockstepVecEnv(DummyVecEnv):
 def env_namespaces(cfg: TrainConfig) -> list[str]:
     """The namespaces of a graph run's node sets: ``cfg.namespaces``, or env_namespace(i)."""
     return cfg.namespaces or [env_namespace(i) for i in range(cfg.n_envs)]
+
+
+def recorded_topics(cfg: TrainConfig) -> tuple[list[str], list[str] | None]:
+    """(namespaces, topics) a graph run records: every env's loop topics, or with fleets
+    every fleet's (None: the recorder's default, the loop topics)."""
+    if cfg.fleet_size:
+        return ([fleet_namespace(j) for j in range(cfg.n_envs // cfg.fleet_size)],
+                list(FLEET_TOPICS))
+    return env_namespaces(cfg), None
 
 
 def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None):

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from quad_rl.config import ConfigError
 from quad_rl.physics import QuadState
 from quad_rl.reward import NUM_EVALUATORS, RewardOutput
-from quad_rl.ros import cdr
+from quad_rl import cdr
 from quad_rl.ros.runtime import Complaints, wall_timer
 
 # -- names (relative to the graph's namespace, except /clock) -----------------------------
@@ -99,7 +99,7 @@ def ticks_to_ns(tick: int, freq_hz: int) -> int:
 
 
 # The hot path (docs/design.md §2): odom, rotor_cmd and reward travel as CDR bytes
-# (quad_rl.ros.cdr), published and taken raw; the layouts are the standard types'.
+# (quad_rl.cdr), published and taken raw; the layouts are the standard types'.
 
 def encode_state(encoder: cdr.OdometryEncoder, stamp_ns: int, state: QuadState) -> bytes:
     """A QuadState as odom bytes: pose in the encoder's world frame, twist in its body frame
@@ -486,6 +486,8 @@ FLEET_STATE = 'fleet/state'
 FLEET_COMMAND = 'fleet/rotor_cmd'
 FLEET_REWARD = 'fleet/reward'
 FLEET_DISTURBANCE = 'fleet/disturbance'
+FLEET_EPISODE = 'fleet/episode'
+FLEET_REWARD_DESCRIPTION = 'fleet/reward/description'
 FLEET_RESET = 'fleet/reset'
 FLEET_REWARD_RESET = 'fleet/reward/reset'
 FLEET_DISTURBANCE_RESET = 'fleet/disturbance/reset'

@@ -17,7 +17,7 @@ from rclpy.qos import ReliabilityPolicy
 
 from quad_rl.bags.topics import string_data
 from quad_rl.config import field, require
-from quad_rl.ros.cdr import decode_odometry, decode_wrench
+from quad_rl.cdr import decode_odometry, decode_wrench
 from quad_rl.ros.protocol import LOOP_QOS
 
 # The loop's, but best effort and only the newest message: the loop's publishers never

@@ -18,7 +18,7 @@ from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ro
                                         flatten_parameters, parse_ros_parameters)
 from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
 from quad_rl.physics import SimConfig
-from quad_rl.ros.cdr import header_frame_id
+from quad_rl.cdr import header_frame_id
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, LOOP_SUB_QOS, ODOM,
                                   WIND, WRENCH, answer_reset, ns_to_stamp, parameter_value,
                                   parse_reset, screen_state, state_of)

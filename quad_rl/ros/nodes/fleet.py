@@ -4,9 +4,13 @@ each step of the whole fleet one message per hop (docs/design.md §2, the fleet 
 * ``fleet_simulator`` steps K Crazyflies (each its own PyBullet client) on one
   ``fleet/rotor_cmd`` stamped with the fleet's current state, and publishes the next state of
   every vehicle as one ``fleet/state``; ``fleet/reset`` starts the episodes of some vehicles,
-  taking one control period of the fleet's sim time, and publishes their initial states only.
+  taking one control period of the fleet's sim time, and publishes their initial states only,
+  after one ``fleet/episode`` record of those episodes (vehicles, episode numbers, seeds,
+  start positions, the start stamp) for the bag's index.
 * ``fleet_reward`` answers each ``fleet/state`` with one ``fleet/reward`` for the vehicles it
-  lists; ``fleet/reward/reset`` starts the listed vehicles' evaluators afresh.
+  lists; ``fleet/reward/reset`` starts the listed vehicles' evaluators afresh;
+  ``fleet/reward/description`` (latched) says what the reward is, as ``reward/description``
+  does for one vehicle.
 * ``fleet_disturbance`` answers each ``fleet/state`` with one ``fleet/disturbance`` (wrench
   and wind of the listed vehicles); ``fleet/disturbance/reset`` reseeds the listed vehicles'
   models with ``episode_seed(seed, episode)``.
@@ -18,6 +22,7 @@ are numbered as F K in-process envs and are seeded as those are.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 
@@ -27,17 +32,19 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, MultiDOFJointState
+from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.disturbances import DisturbanceInput
 from quad_rl.physics import QuadrotorSim, SimConfig
 from quad_rl.reward import MultiPidReward, RewardConfig
-from quad_rl.ros.cdr import header_frame_id
+from quad_rl.cdr import header_frame_id
 from quad_rl.ros.nodes.disturbance import DisturbanceNode, build_from_parameters
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (CLOCK, FLEET_COMMAND, FLEET_DISTURBANCE, FLEET_DISTURBANCE_RESET,
-                                  FLEET_RESET, FLEET_REWARD, FLEET_REWARD_RESET, FLEET_STATE,
-                                  LOOP_QOS, LOOP_SUB_QOS, FleetLayout, answer_reset,
+                                  FLEET_EPISODE, FLEET_RESET, FLEET_REWARD,
+                                  FLEET_REWARD_DESCRIPTION, FLEET_REWARD_RESET, FLEET_STATE,
+                                  LATCHED_QOS, LOOP_QOS, LOOP_SUB_QOS, FleetLayout, answer_reset,
                                   invalid_state_field, parse_fleet_reset, reward_record, state_of,
                                   ticks_to_ns, ticks_to_stamp)
 from quad_rl.ros.runtime import (Complaints, one_torch_thread, run_node,
@@ -125,6 +132,7 @@ class FleetSimulatorNode(Node):
         self._command: list | None = None
         self._disturbance: list = [None] * k  # (stamp, force, torque, wind) per vehicle
         self._state_pub = self.create_publisher(MultiDOFJointState, FLEET_STATE, LOOP_QOS)
+        self._episode_pub = self.create_publisher(String, FLEET_EPISODE, LOOP_QOS)
         self._clock_pub = (self.create_publisher(Clock, CLOCK, LOOP_QOS)
                            if self.node_cfg.publish_clock else None)
         self._clock_msg = Clock()
@@ -167,8 +175,12 @@ class FleetSimulatorNode(Node):
         self._started[vehicles] = True
         self._state_ns[vehicles] = now
         self._command = None
-        wait_for_known_subscribers(self, (self._state_pub,),
+        wait_for_known_subscribers(self, (self._state_pub, self._episode_pub),
                                    at_least={self._state_pub: self.node_cfg.state_subscribers})
+        self._episode_pub.publish(String(data=json.dumps({
+            'vehicles': [self.layout.vehicles[v] for v in vehicles],
+            'episode': values['episode'], 'seed': values['seed'], 'start_stamp_ns': now,
+            'position_m': [s.position_m.tolist() for s in states]})))
         self._publish(vehicles, states)
         return answer_reset(self, response)
 
@@ -267,6 +279,10 @@ class FleetRewardNode(Node):
         self.rewards = [MultiPidReward(self.cfg) for _ in range(self.fleet.vehicles)]
         self._last_ns = 0  # every state is after it: a reset takes one control period
         self._reward_pub = self.create_publisher(JointState, FLEET_REWARD, LOOP_QOS)
+        self._description_pub = self.create_publisher(String, FLEET_REWARD_DESCRIPTION,
+                                                      LATCHED_QOS)
+        self._description_pub.publish(String(data=json.dumps(
+            dict(self.rewards[0].describe(), vehicles=self.layout.vehicles))))
         self._state_sub = self.create_subscription(MultiDOFJointState, FLEET_STATE,
                                                    self._on_state, LOOP_SUB_QOS, raw=True)
         self._match_timer = wall_timer(self, 0.02, self._offer_reset)

@@ -23,7 +23,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.task import Future
 from std_msgs.msg import String
 
-from quad_rl.bags.topics import (LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS, STAMPED_TYPES,
+from quad_rl.bags.topics import (FLEET_TOPICS, LATCHED_TOPICS, LOOP_TOPICS, OTHER_TOPICS,
+                                 STAMPED_TYPES,
                                  BagError, default_bag_name, episode_record_stamp_ns,
                                  header_stamp_ns, string_data)
 from quad_rl.bags.index import describe_missed
@@ -41,7 +42,9 @@ class RecorderConfig:
     namespaces: list = field([''], 'Namespaces of the graphs to record (\'\' = the root).')
     topics: list = field(list(LOOP_TOPICS), 'Topics, relative to each namespace (absolute '
                          'ones such as /clock once); a topic of another type as '
-                         '\'name=pkg/msg/Type\'.')
+                         '\'name=pkg/msg/Type\'. A fleet\'s: fleet/state, fleet/rotor_cmd, '
+                         'fleet/reward, fleet/reward/description, fleet/disturbance, '
+                         'fleet/episode.')
     out_dir: str = field('bags', 'Folder that receives the bag folder.')
     name: str = field('', 'Bag folder name (empty = rosbag2_<date>-<time>).')
     compression: str = field('zstd', 'MCAP chunk compression: none or zstd.')
@@ -103,7 +106,7 @@ def offered_qos(node: Node, topic: str) -> list:
 
 def resolve_topics(cfg: RecorderConfig) -> list[tuple[str, str, str]]:
     """(namespace, full topic name, type) of every recorded topic."""
-    known = {**LOOP_TOPICS, **OTHER_TOPICS}
+    known = {**LOOP_TOPICS, **FLEET_TOPICS, **OTHER_TOPICS}
     out, seen = [], set()
     for entry in cfg.topics:
         topic, _, msgtype = entry.partition('=')
@@ -203,7 +206,7 @@ class RecorderNode(Node):
                 stamp = header_stamp_ns(data)
                 if stamp > self._last_stamp.get(ns, -1):
                     self._last_stamp[ns] = stamp
-            elif rel == 'episode':
+            elif rel in ('episode', 'fleet/episode'):
                 stamp = episode_record_stamp_ns(json.loads(string_data(data)))
             else:
                 stamp = self._last_stamp.get(ns, 0)

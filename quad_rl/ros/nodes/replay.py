@@ -45,7 +45,9 @@ def parse_remaps(remaps: list[str]) -> dict[str, str]:
 
 
 def replay_windows(bag: Bag, episode: int | None, namespace: str | None):
-    """[(namespace or None, start_ns, stop_ns)]: which stretch of bag time to replay."""
+    """[(namespace or None, start_ns, stop_ns)]: which stretch of bag time to replay, and
+    whose topics (a fleet's vehicle's are its fleet's: every vehicle of the fleet over
+    that stretch)."""
     if episode is None:
         return [(None, None, None)]
     entries = select_episodes(bag.episodes(), episode, namespace)
@@ -54,7 +56,7 @@ def replay_windows(bag: Bag, episode: int | None, namespace: str | None):
     out = []
     for e in entries:
         after = [t for t in later[e['namespace']] if t > e['start_ns']]
-        out.append((e['namespace'], e['start_ns'], min(after) if after else None))
+        out.append((e.get('fleet', e['namespace']), e['start_ns'], min(after) if after else None))
     return out
 
 

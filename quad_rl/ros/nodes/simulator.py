@@ -20,7 +20,7 @@ from std_msgs.msg import String
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
-from quad_rl.ros import cdr
+from quad_rl import cdr
 from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS,
                                   LOOP_SUB_QOS, ODOM, ROTOR_CMD, ROTOR_SPEED, SIM_RESET,
                                   START_FIELDS, WIND, WRENCH, answer_reset, decode_rotor_command,

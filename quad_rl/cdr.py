@@ -321,6 +321,16 @@ class MultiDofEncoder:
         return bytes(buf)
 
 
+def multi_dof_names(data, what: str = 'MultiDOFJointState') -> tuple[list[str], int]:
+    """(joint names, the offset just after them) of MultiDOFJointState bytes: the bytes from
+    the frame id (offset 12) to that offset are the same for every message of one layout."""
+    r = _Reader(data, what)
+    r.stamp_ns()
+    r.string()
+    names = [r.string() for _ in range(r.u32())]
+    return names, r.pos
+
+
 def decode_multi_dof(data, what: str = 'MultiDOFJointState'):
     """(stamp ns, frame_id, joint names, {field: (n, element size) float64 array}) of
     MultiDOFJointState bytes; every non-empty field must have one element per joint."""
