@@ -121,3 +121,74 @@ def test_markers_show_each_namespace_at_its_state(ros_env, rclpy_context, ros_na
 def test_body_frames_are_per_namespace():
     assert [body_frame(ns) for ns in ('/', '/quad_0', '/a/b')] == [
         'base_link', 'quad_0/base_link', 'a/b/base_link']
+
+
+def test_markers_show_each_vehicle_of_a_fleet_at_its_state(
+        ros_env, rclpy_context, ros_namespace):
+    from sensor_msgs.msg import MultiDOFJointState
+
+    from quad_rl.ros.protocol import FleetLayout
+    fleet = f'{ros_namespace}/fleet_1'
+    layout = FleetLayout(3, 3, 'map')  # vehicles quad_3 .. quad_5
+    forces = np.array([[0.3, -0.4, 0.0], [0.0, 0.0, 0.0], [0.0, 0.2, 0.1]])
+    target = [0.5, 0.0, 1.5]
+    proc = subprocess.Popen(
+        [str(node_executable('markers'))] + params_args(overrides={
+            'namespaces': [fleet], 'rate_hz': 20.0}), env=ros_env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    node = Node('graph', context=rclpy_context)
+    try:
+        got: list[MarkerArray] = []
+        node.create_subscription(MarkerArray, '/markers', got.append, 10)
+        description = node.create_publisher(String, f'{fleet}/fleet/reward/description',
+                                            LATCHED_QOS)
+        description.publish(String(data=json.dumps({'parameters': {
+            'target_position_m': target}, 'vehicles': layout.vehicles})))
+        states = node.create_publisher(MultiDOFJointState, f'{fleet}/fleet/state', LOOP_QOS)
+        disturbances = node.create_publisher(MultiDOFJointState, f'{fleet}/fleet/disturbance',
+                                             LOOP_QOS)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        poses: dict[tuple[str, int], tuple] = {}
+
+        def shown() -> set:
+            return {(m.ns, m.id) for a in got for m in a.markers if m.action == Marker.ADD}
+        want = {(v, i) for v in layout.vehicles for i in (0, 1)} | {
+            ('quad_3', 2), ('quad_5', 2)}
+        deadline, k = time.monotonic() + 20, 0
+        while not want <= shown() and time.monotonic() < deadline:
+            k += 1
+            stamp = k * 10**9 // 30
+            rows = [pose_at('ab'[i % 2], k + 10 * i) for i in range(3)]
+            for v, row in zip(layout.vehicles, rows):
+                poses[v, stamp] = row
+            states.publish(layout.encode_state(stamp, range(3), rows, np.zeros((3, 6))))
+            if ('quad_3', 0) in shown():  # states first: no force is known yet
+                disturbances.publish(layout.encode_disturbance(
+                    stamp, range(3), np.hstack([forces, np.zeros((3, 3))]), np.zeros((3, 3))))
+            executor.spin_once(timeout_sec=0.02)
+        assert want <= shown(), (sorted(shown()), proc.poll(), proc.stderr if proc.poll()
+                                 is None else proc.communicate()[1])
+    finally:
+        node.destroy_node()
+        proc.terminate()
+        proc.communicate(timeout=10)
+    for array in got:
+        for m in array.markers:
+            force = forces[layout.vehicles.index(m.ns)]
+            pose = poses[m.ns, stamp_ns(m.header.stamp)]  # that vehicle's state at that stamp
+            at = [m.pose.position.x, m.pose.position.y, m.pose.position.z]
+            assert m.header.frame_id == 'map'
+            if m.id == 0:
+                assert m.type == Marker.CUBE and np.allclose(at + [
+                    m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                    m.pose.orientation.w], pose)
+            elif m.id == 1:
+                assert m.type == Marker.SPHERE and np.allclose(at, target)
+            elif m.action == Marker.ADD:
+                assert m.type == Marker.ARROW and np.allclose(at, pose[:3])
+                assert m.scale.x == pytest.approx(2.0 * np.linalg.norm(force))
+            else:  # no force, or none taken yet
+                assert m.id == 2
+    # quad_4 has no force: its arrow is never shown.
+    assert ('quad_4', 2) not in shown()

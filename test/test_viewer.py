@@ -127,3 +127,67 @@ def test_the_disturbance_arrow_points_along_the_force(u):
     from scipy.spatial.transform import Rotation
     u = np.asarray(u, float) / np.linalg.norm(u)
     assert np.allclose(Rotation.from_quat(x_onto(u)).apply([1.0, 0.0, 0.0]), u)
+
+
+@pytest.mark.slow
+def test_a_websocket_client_sees_every_vehicle_of_a_fleet(ros_env, rclpy_context, ros_namespace):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import MultiDOFJointState
+
+    from quad_rl.ros.protocol import LOOP_QOS, FleetLayout
+    fleet = f'{ros_namespace}/fleet_0'
+    layout = FleetLayout(0, 3)
+    port = free_port()
+    viewer = subprocess.Popen(
+        [str(node_executable('viewer'))] + params_args(overrides={
+            'namespaces': [fleet], 'port': port}), env=ros_env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    node = Node('graph', context=rclpy_context)
+    try:
+        client = connect(port)
+        while not any(c['topic'] == f'{fleet}/scene' for c in client.channels.values()):
+            client.next_message()
+        topics = {c['topic']: c for c in client.channels.values()}
+        for rel in ('fleet/state', 'fleet/reward', 'fleet/disturbance', 'scene'):
+            assert f'{fleet}/{rel}' in topics, sorted(topics)
+        assert topics[f'{fleet}/fleet/state']['schemaName'] == (
+            'sensor_msgs/msg/MultiDOFJointState')
+        subs = client.subscribe([f'{fleet}/fleet/state', f'{fleet}/scene'])
+        got: list = []
+
+        def read():
+            try:
+                while True:
+                    kind, msg = client.next_message()
+                    if kind == 'data':
+                        got.append(msg)
+            except OSError:
+                pass
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        states = node.create_publisher(MultiDOFJointState, f'{fleet}/fleet/state', LOOP_QOS)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        sent = {}
+        deadline, k = time.monotonic() + 20, 0
+        while time.monotonic() < deadline and sum(
+                subs[s].endswith('/scene') for s, _, _ in got) < 5:
+            k += 1
+            stamp = k * 10**9 // 30
+            sent[stamp] = layout.encode_state(stamp, range(3), np.tile(
+                [0.01 * k, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], (3, 1)), np.zeros((3, 6)))
+            states.publish(sent[stamp])
+            executor.spin_once(timeout_sec=0.02)
+        client.close()
+        reader.join(5.0)
+    finally:
+        node.destroy_node()
+        viewer.terminate()
+        _, err = viewer.communicate(timeout=10)
+    forwarded = [(t, bytes(p)) for s, t, p in got if subs[s].endswith('/fleet/state')]
+    scenes = [bytes(p) for s, _, p in got if subs[s].endswith('/scene')]
+    assert forwarded and len(scenes) >= 5, err[-3000:]
+    # Forwarded as published (a sample of them), and one scene with every vehicle in it.
+    assert all(payload[:len(sent[t])] == sent[t] for t, payload in forwarded)
+    assert all(f'/quad_{i}/vehicle'.encode() in scenes[-1] for i in range(3))

@@ -6,6 +6,7 @@ graph env share. docs/design.md §2 describes the protocol, §3 its topics."""
 from __future__ import annotations
 
 import math
+import re
 import time
 from typing import Callable, Sequence
 
@@ -497,6 +498,11 @@ FLEET_RESET_FIELDS = ('vehicles', 'seed', 'episode')
 def fleet_namespace(index: int) -> str:
     """The namespace of the index-th fleet's node set."""
     return f'/fleet_{index}'
+
+
+def is_fleet_namespace(namespace: str) -> bool:
+    """Whether a namespace is a fleet's (``.../fleet_<j>``, as fleet_namespace names them)."""
+    return re.fullmatch(r'(.*/)?fleet_\d+', namespace.rstrip('/')) is not None
 
 
 def vehicle_name(index: int) -> str:

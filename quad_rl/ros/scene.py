@@ -1,7 +1,9 @@
 """What the live views of a running graph show, shared by the Foxglove viewer and the RViz
 markers node: per namespace, the vehicle (the newest odom: its frames, stamp and pose), the
 target (from ``reward/description``) and the disturbance force (the newest
-``disturbance/wrench``), taken by sampling: ``rate_hz`` times a second each subscription's
+``disturbance/wrench``); per fleet namespace (``/fleet_<j>``) the same for each vehicle its
+``fleet/state`` lists, from ``fleet/state``, ``fleet/reward/description`` and
+``fleet/disturbance``. Both are taken by sampling: ``rate_hz`` times a second each subscription's
 newest message (best effort, depth 1), so what a view costs the loop does not grow with the
 loop's rate."""
 
@@ -17,7 +19,7 @@ from rclpy.qos import ReliabilityPolicy
 
 from quad_rl.bags.topics import string_data
 from quad_rl.config import field, require
-from quad_rl.cdr import decode_odometry, decode_wrench
+from quad_rl.cdr import decode_multi_dof, decode_odometry, decode_wrench
 from quad_rl.ros.protocol import LOOP_QOS
 
 # The loop's, but best effort and only the newest message: the loop's publishers never
@@ -31,7 +33,8 @@ OBSERVER_QOS.depth = 1
 class SceneConfig:
     """Which namespaces a view shows, how often it samples them, and the arrow's scale."""
 
-    namespaces: list = field(['/quad_0'], 'Namespaces of the simulator/reward pairs to show.')
+    namespaces: list = field(['/quad_0'], 'Namespaces of the simulator/reward pairs to show, '
+                             'or of fleets (/fleet_<j>: each of their vehicles).')
     rate_hz: float = field(30.0, 'How often the newest message of each topic is taken and the '
                            'scene updated, per s of wall time.')
     arrow_m_per_n: float = field(2.0, 'Length of the disturbance arrow per newton, m.')
@@ -73,6 +76,42 @@ class Vehicle:
         if norm == 0:
             return None
         return norm * m_per_n, x_onto((fx / norm, fy / norm, fz / norm))
+
+
+@dataclasses.dataclass
+class Fleet:
+    """One fleet's view: a :class:`Vehicle` for each vehicle its states have listed, by name
+    (``/quad_<n>``). A message that does not decode is not shown (it is not the fleet's)."""
+
+    vehicles: dict = dataclasses.field(default_factory=dict)
+    target: list | None = None
+
+    def take_state(self, data: bytes) -> None:
+        try:
+            stamp, frame, names, arrays = decode_multi_dof(data, 'fleet/state')
+        except ValueError:
+            return
+        for name, pose in zip(names, arrays['transforms'].tolist()):
+            vehicle = self.vehicles.setdefault('/' + name.split('/')[0],
+                                               Vehicle(target=self.target))
+            vehicle.stamp_ns, vehicle.frame, vehicle.pose = stamp, frame, tuple(pose)
+
+    def take_disturbance(self, data: bytes) -> None:
+        try:
+            _, _, names, arrays = decode_multi_dof(data, 'fleet/disturbance')
+        except ValueError:
+            return
+        for name, wrench in zip(names, arrays['wrench'].tolist()):
+            vehicle = self.vehicles.get('/' + name.split('/')[0])
+            if vehicle is not None:
+                vehicle.force = tuple(wrench[:3])
+
+    def take_description(self, data: bytes) -> None:
+        described = Vehicle()
+        described.take_description(data)
+        self.target = described.target
+        for vehicle in self.vehicles.values():
+            vehicle.target = self.target
 
 
 def x_onto(u) -> tuple[float, float, float, float]:

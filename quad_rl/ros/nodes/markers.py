@@ -6,7 +6,9 @@ the vehicle along the force, ``arrow_m_per_n`` long per newton; deleted while th
 force), each in the odom's frame (the simulator's ``world_frame``) and stamped with the odom's
 stamp. It samples like the Foxglove viewer (quad_rl.ros.scene): ``rate_hz`` times a second
 the newest message of each topic, one MarkerArray for every namespace with a new state, so
-the lockstep loop never waits for it and what it costs does not grow with the loop's rate."""
+the lockstep loop never waits for it and what it costs does not grow with the loop's rate.
+A fleet's namespace (``/fleet_<j>``) shows each of its vehicles so, marker ``ns`` = the
+vehicle's name (``quad_<n>``), from the fleet's messages."""
 
 from __future__ import annotations
 
@@ -15,13 +17,16 @@ import sys
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from sensor_msgs.msg import MultiDOFJointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
-from quad_rl.ros.protocol import LATCHED_QOS, ODOM, REWARD_DESCRIPTION, WRENCH, ns_to_stamp
+from quad_rl.ros.protocol import (FLEET_DISTURBANCE, FLEET_REWARD_DESCRIPTION, FLEET_STATE,
+                                  LATCHED_QOS, ODOM, REWARD_DESCRIPTION, WRENCH,
+                                  is_fleet_namespace, ns_to_stamp)
 from quad_rl.ros.runtime import run_node
-from quad_rl.ros.scene import OBSERVER_QOS, SceneConfig, Vehicle, serve_sampled
+from quad_rl.ros.scene import OBSERVER_QOS, Fleet, SceneConfig, Vehicle, serve_sampled
 
 MARKERS = 'markers'
 VEHICLE, TARGET, DISTURBANCE = 0, 1, 2  # marker ids within a namespace
@@ -37,15 +42,23 @@ class MarkersNode(Node):
         reject_unknown_parameters(self)
         self.subs = []
         self._vehicles: dict[str, Vehicle] = {}
-        self._shown: dict[str, int] = {}  # stamp of the state last published, per namespace
+        self._fleets: dict[str, Fleet] = {}
+        self._shown: dict[str, int] = {}  # stamp of the state last published, per vehicle
         for ns in self.cfg.namespaces:
             ns = ns.rstrip('/')
-            vehicle = self._vehicles[ns] = Vehicle()
-            self._shown[ns] = -1
-            for rel, msg_type, take, qos in (
-                    (ODOM, Odometry, vehicle.take_odom, OBSERVER_QOS),
-                    (WRENCH, WrenchStamped, vehicle.take_wrench, OBSERVER_QOS),
-                    (REWARD_DESCRIPTION, String, vehicle.take_description, LATCHED_QOS)):
+            if is_fleet_namespace(ns):
+                fleet = self._fleets[ns] = Fleet()
+                topics = ((FLEET_STATE, MultiDOFJointState, fleet.take_state, OBSERVER_QOS),
+                          (FLEET_DISTURBANCE, MultiDOFJointState, fleet.take_disturbance,
+                           OBSERVER_QOS),
+                          (FLEET_REWARD_DESCRIPTION, String, fleet.take_description,
+                           LATCHED_QOS))
+            else:
+                vehicle = self._vehicles[ns] = Vehicle()
+                topics = ((ODOM, Odometry, vehicle.take_odom, OBSERVER_QOS),
+                          (WRENCH, WrenchStamped, vehicle.take_wrench, OBSERVER_QOS),
+                          (REWARD_DESCRIPTION, String, vehicle.take_description, LATCHED_QOS))
+            for rel, msg_type, take, qos in topics:
                 self.subs.append(self.create_subscription(msg_type, f'{ns}/{rel}', take, qos,
                                                           raw=True))
         self._pub = self.create_publisher(MarkerArray, MARKERS, 10)
@@ -55,8 +68,10 @@ class MarkersNode(Node):
     def publish_new(self) -> None:
         """One MarkerArray with the markers of every namespace that has a new state."""
         markers = []
-        for ns, vehicle in self._vehicles.items():
-            if vehicle.stamp_ns != self._shown[ns]:
+        shown = list(self._vehicles.items()) + [
+            item for fleet in self._fleets.values() for item in fleet.vehicles.items()]
+        for ns, vehicle in shown:
+            if vehicle.stamp_ns != self._shown.get(ns, -1):
                 self._shown[ns] = vehicle.stamp_ns
                 markers += self.markers_of(ns, vehicle)
         if markers:

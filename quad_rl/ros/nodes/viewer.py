@@ -3,9 +3,10 @@
 forwards each namespace's loop topics as the CDR bytes they are, with their ros2msg schemas,
 under the names a recorded bag has (so one layout, config/foxglove/quad_rl.json, opens both),
 plus a 3D scene per namespace: the vehicle, the target and the disturbance force as an
-arrow. It samples (quad_rl.ros.scene): ``rate_hz`` times a second it takes the newest message
-of each topic, so what it costs the loop does not grow with the loop's rate; a bag has every
-message."""
+arrow. A fleet's namespace (``/fleet_<j>``) forwards its fleet topics and has one scene with
+every vehicle its states list. It samples (quad_rl.ros.scene): ``rate_hz`` times a second it
+takes the newest message of each topic, so what it costs the loop does not grow with the
+loop's rate; a bag has every message."""
 
 from __future__ import annotations
 
@@ -15,16 +16,18 @@ import sys
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from quad_rl.bags.topics import LOOP_TOPICS, header_stamp_ns, typestore
+from quad_rl.bags.topics import FLEET_TOPICS, LOOP_TOPICS, header_stamp_ns, typestore
 from quad_rl.config import field, require
 from quad_rl.ros.nodes.recorder import message_class
 from quad_rl.ros.params import declare_config, reject_unknown_parameters
-from quad_rl.ros.protocol import LATCHED_QOS
+from quad_rl.ros.protocol import (FLEET_DISTURBANCE, FLEET_REWARD_DESCRIPTION, FLEET_STATE,
+                                  LATCHED_QOS, REWARD_DESCRIPTION, is_fleet_namespace)
 from quad_rl.ros.runtime import run_node
-from quad_rl.ros.scene import OBSERVER_QOS, SceneConfig, Vehicle, serve_sampled
+from quad_rl.ros.scene import OBSERVER_QOS, Fleet, SceneConfig, Vehicle, serve_sampled
 
 # Forwarded as they are, under the names a bag has them.
 FORWARDED = ('odom', 'reward', 'rotor_speed', 'disturbance/wrench')
+FLEET_FORWARDED = ('fleet/state', 'fleet/reward', 'fleet/disturbance')
 
 
 @dataclasses.dataclass
@@ -60,20 +63,21 @@ class ViewerNode(Node):
         reject_unknown_parameters(self)
         self.subs = []
         self._scene = {}
-        self._vehicles: dict[str, Vehicle] = {}
+        self._views: dict[str, Vehicle | Fleet] = {}
         for ns in self.cfg.namespaces:
             ns = ns.rstrip('/')
-            vehicle = self._vehicles[ns] = Vehicle()
-            for rel in FORWARDED:
-                name, msgtype = f'{ns}/{rel}', LOOP_TOPICS[rel]
+            fleet = is_fleet_namespace(ns)
+            view = self._views[ns] = Fleet() if fleet else Vehicle()
+            for rel in FLEET_FORWARDED if fleet else FORWARDED:
+                name, msgtype = f'{ns}/{rel}', (FLEET_TOPICS if fleet else LOOP_TOPICS)[rel]
                 channel = ros_channel(name, msgtype)
                 self.subs.append(self.create_subscription(
                     message_class(msgtype), name,
                     lambda data, c=channel, n=ns, r=rel: self._on(c, n, r, data),
                     OBSERVER_QOS, raw=True))
             self.subs.append(self.create_subscription(
-                String, f'{ns}/reward/description', vehicle.take_description, LATCHED_QOS,
-                raw=True))
+                String, f'{ns}/{FLEET_REWARD_DESCRIPTION if fleet else REWARD_DESCRIPTION}',
+                view.take_description, LATCHED_QOS, raw=True))
             self._scene[ns] = SceneUpdateChannel(f'{ns}/scene')
         # Started once every channel exists: a client that connects during start-up then gets
         # them all in its first advertisement (one added later was refused as unknown when
@@ -88,19 +92,26 @@ class ViewerNode(Node):
         return self.server.port
 
     def _on(self, channel, ns: str, rel: str, data: bytes) -> None:
+        from foxglove.messages import SceneUpdate
         stamp = header_stamp_ns(data)
         channel.log(data, log_time=stamp)
-        vehicle = self._vehicles[ns]
+        view = self._views[ns]
         if rel == 'disturbance/wrench':
-            vehicle.take_wrench(data)
+            view.take_wrench(data)
+        elif rel == FLEET_DISTURBANCE:
+            view.take_disturbance(data)
         elif rel == 'odom':
-            vehicle.take_odom(data)
-            self._scene[ns].log(self._scene_of(ns, vehicle), log_time=stamp)
+            view.take_odom(data)
+            self._scene[ns].log(SceneUpdate(entities=self._entities(ns, view)), log_time=stamp)
+        elif rel == FLEET_STATE:
+            view.take_state(data)
+            self._scene[ns].log(SceneUpdate(entities=[
+                e for name, vehicle in view.vehicles.items()
+                for e in self._entities(name, vehicle)]), log_time=stamp)
 
-    def _scene_of(self, ns: str, vehicle: Vehicle):
+    def _entities(self, ns: str, vehicle: Vehicle) -> list:
         from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, Pose, Quaternion,
-                                       SceneEntity, SceneUpdate, SpherePrimitive, Timestamp,
-                                       Vector3)
+                                       SceneEntity, SpherePrimitive, Timestamp, Vector3)
         x, y, z, qx, qy, qz, qw = vehicle.pose
         at = Vector3(x=x, y=y, z=z)
         frame = vehicle.frame
@@ -126,7 +137,7 @@ class ViewerNode(Node):
                     pose=Pose(position=at, orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
                     shaft_length=length, shaft_diameter=0.01, head_length=0.03,
                     head_diameter=0.025, color=Color(r=0.9, g=0.3, b=0.1, a=1.0))]))
-        return SceneUpdate(entities=entities)
+        return entities
 
     def destroy_node(self):
         self.server.stop()
