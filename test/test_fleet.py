@@ -234,3 +234,13 @@ def test_a_fleet_run_records_a_bag_that_decodes_whole_with_every_vehicles_episod
         (e['namespace'], e['episode']) for e in episodes]
     assert all(float(r['distance_start_m']) > 0 and np.isfinite(float(r['return']))
                and float(r['rotor_speed_mean_rad_s']) > 0 for r in rows)
+
+
+def test_a_benchmark_case_reads_from_its_text_and_a_bad_one_is_named():
+    from quad_rl.ros.training_bench import parse_case
+    assert parse_case('processes:4:4') == ('processes', 'processes', 4, 4)
+    assert parse_case('subprocess:2') == ('in process, SubprocVecEnv', 'subprocess', 2, 0)
+    for bad in ('processes', 'processes:x', 'proc:4', 'in-process:4:2', 'processes:4:3',
+                'processes:4:4:1', 'composed:0'):
+        with pytest.raises(ValueError, match=f"case '{bad}' is invalid: expected KIND"):
+            parse_case(bad)

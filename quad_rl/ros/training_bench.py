@@ -33,6 +33,23 @@ FLEET_CASES = ([('in process', 'in-process', n, 0) for n in (4, 8, 16, 32)]
                + [(mode, mode, f * k, k) for mode in ('composed', 'processes')
                   for f in (1, 2) for k in (1, 4, 8, 16)])
 RECIPES = ('env', 'ppo defaults', 'ppo shipped')
+LABELS = {'in-process': 'in process', 'subprocess': 'in process, SubprocVecEnv',
+          'composed': 'composed', 'processes': 'processes'}
+
+
+def parse_case(text: str) -> tuple[str, str, int, int]:
+    """A case of the table from ``KIND:N[:K]`` (K vehicles per fleet, 0 or none for one node
+    set per env); a one-line ValueError names a bad one."""
+    parts = text.split(':')
+    try:
+        kind, n, k = parts[0], int(parts[1]), int(parts[2]) if len(parts) > 2 else 0
+    except (IndexError, ValueError):
+        raise ValueError(f'case {text!r} is invalid: expected KIND:N[:K], e.g. processes:4:4')
+    if kind not in LABELS or len(parts) > 3 or n < 1 or k < 0 or (k and (
+            n % k or kind not in ('composed', 'processes'))):
+        raise ValueError(f'case {text!r} is invalid: expected KIND in {", ".join(LABELS)}, '
+                         'N >= 1 envs and K a divisor of N (fleets: composed or processes)')
+    return LABELS[kind], kind, n, k
 
 
 def vec_env_factory(kind: str):
@@ -115,13 +132,15 @@ def ppo_rate(recipe: str, kind: str, n: int, steps: int, fleet: int = 0) -> floa
 
 
 def run_training_benchmarks(env_steps: int = 3000, ppo_steps: int = 8192, rounds: int = 3,
-                            recipes=RECIPES, fleets: bool = False) -> dict:
+                            recipes=RECIPES, fleets: bool = False, cases=None) -> dict:
     """Print (as a Markdown table, with the load average) and return the medians of every
     case and recipe; ratios are to the first case, one in-process env. With ``fleets``, the
-    fleet layouts and the in-process envs of the same vehicle counts too, and the CPU
+    fleet layouts and the in-process envs of the same vehicle counts too; ``cases`` (from
+    :func:`parse_case`) replaces the table after its first row. With the env recipe, the CPU
     milliseconds per env step summed over every process of the run."""
     apply_ros_environment()
-    table = CASES + (FLEET_CASES if fleets else [])
+    table = (CASES[:1] + list(cases) if cases else
+             CASES + (FLEET_CASES if fleets else []))
     cases, cpu = [], {}
     for recipe in recipes:
         for label, kind, n, k in table:
