@@ -68,6 +68,13 @@ def vec_env_factory(kind: str):
 def tree_cpu_s(root: int | None = None) -> float:
     """CPU seconds (user and system) used so far by process ``root`` (default this one) and
     every live descendant of it, from /proc."""
+    return sum(tree_cpu_by_process(root).values())
+
+
+def tree_cpu_by_process(root: int | None = None) -> dict[str, float]:
+    """:func:`tree_cpu_s` per kind of process: ``learner`` (``root``), and each descendant
+    by the name of its executable (``fleet_simulator``, ``reward``, ...), summed over the
+    processes of that name."""
     root = os.getpid() if root is None else root
     tick = os.sysconf('SC_CLK_TCK')
     parent, cpu = {}, {}
@@ -80,14 +87,28 @@ def tree_cpu_s(root: int | None = None) -> float:
             continue
         parent[int(entry)], cpu[int(entry)] = int(fields[1]), (int(fields[11])
                                                                + int(fields[12])) / tick
-    total = 0.0
+    out: dict[str, float] = {}
     for pid, seconds in cpu.items():
         p = pid
         while p not in (root, 0, 1) and p in parent:
             p = parent[p]
         if p == root:
-            total += seconds
-    return total
+            name = 'learner' if pid == root else _executable(pid)
+            out[name] = out.get(name, 0.0) + seconds
+    return out
+
+
+def _executable(pid: int) -> str:
+    """The name a node process runs as: the basename of its script (python3 SCRIPT ...) or
+    of its program."""
+    try:
+        args = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+    except OSError:
+        return 'other'
+    words = [Path(a.decode(errors='replace')).name for a in args if a]
+    scripts = [w for w in words[1:2] if not w.startswith('-')] if words and \
+        words[0].startswith('python') else []
+    return (scripts or words or ['other'])[0]
 
 
 def recipe_config(recipe: str, kind: str, n: int, steps: int, fleet: int = 0) -> TrainConfig:
@@ -101,10 +122,12 @@ def recipe_config(recipe: str, kind: str, n: int, steps: int, fleet: int = 0) ->
                                fleet_size=fleet)
 
 
-def env_rate(kind: str, n: int, steps: int, fleet: int = 0, cpu: list | None = None) -> float:
+def env_rate(kind: str, n: int, steps: int, fleet: int = 0, cpu: list | None = None,
+             by_process: list | None = None) -> float:
     """Env steps/s of ``n`` envs of ``kind`` under uniformly random actions: episodes end
     (crash or time limit) and the VecEnv resets them, so resets are in the rate. Appends
-    the CPU milliseconds per env step of every process of the run to ``cpu``."""
+    the CPU milliseconds per env step of every process of the run to ``cpu``, and per kind
+    of process ({name: ms}) to ``by_process``."""
     cfg = recipe_config('env', kind, n, steps, fleet)
     venv = vec_env_factory(kind)(cfg, None)
     try:
@@ -112,12 +135,16 @@ def env_rate(kind: str, n: int, steps: int, fleet: int = 0, cpu: list | None = N
         venv.reset()
         rng = np.random.default_rng(0)
         actions = rng.uniform(-1, 1, (max(1, steps // n), n, 4)).astype(np.float32)
-        cpu_start, start = tree_cpu_s(), time.perf_counter()
+        cpu_start, start = tree_cpu_by_process(), time.perf_counter()
         for a in actions:
             venv.step(a)
-        wall, used = time.perf_counter() - start, tree_cpu_s() - cpu_start
+        wall, cpu_end = time.perf_counter() - start, tree_cpu_by_process()
+        per_step = {name: 1e3 * (cpu_end[name] - cpu_start.get(name, 0.0)) / (len(actions) * n)
+                    for name in cpu_end}
         if cpu is not None:
-            cpu.append(1e3 * used / (len(actions) * n))
+            cpu.append(sum(per_step.values()))
+        if by_process is not None:
+            by_process.append(per_step)
         return len(actions) * n / wall
     finally:
         venv.close()
@@ -141,15 +168,15 @@ def run_training_benchmarks(env_steps: int = 3000, ppo_steps: int = 8192, rounds
     apply_ros_environment()
     table = (CASES[:1] + list(cases) if cases else
              CASES + (FLEET_CASES if fleets else []))
-    cases, cpu = [], {}
+    cases, cpu, by_process = [], {}, {}
     for recipe in recipes:
         for label, kind, n, k in table:
             key = (recipe, label, n, k)
             if recipe == 'env':
-                cpu[key] = []
+                cpu[key], by_process[key] = [], []
 
                 def case(kind=kind, n=n, k=k, key=key):
-                    return env_rate(kind, n, env_steps, k, cpu[key])
+                    return env_rate(kind, n, env_steps, k, cpu[key], by_process[key])
             else:
                 def case(recipe=recipe, kind=kind, n=n, k=k):
                     return ppo_rate(recipe, kind, n, ppo_steps, k)
@@ -176,4 +203,15 @@ def run_training_benchmarks(env_steps: int = 3000, ppo_steps: int = 8192, rounds
             cells += [f'{ms:.2f}', f'{ms / ref_ms:.2f}']
         layout = f'{n // k} x {k}' if k else '-'
         print(f'| {label} | {n} | {layout} | ' + ' | '.join(cells) + ' |')
+    if with_cpu:
+        print('\nCPU ms per env step by process (env recipe, medians; all processes of a '
+              'name summed):\n\n| case | envs | fleets x K | by process |\n|---|---:|---:|---|')
+        for label, _, n, k in table:
+            rounds_of = by_process[('env', label, n, k)]
+            names = sorted({name for r in rounds_of for name in r},
+                           key=lambda name: -np.median([r.get(name, 0.0) for r in rounds_of]))
+            parts = [f'{name} {np.median([r.get(name, 0.0) for r in rounds_of]):.2f}'
+                     for name in names]
+            print(f'| {label} | {n} | {f"{n // k} x {k}" if k else "-"} | '
+                  + ', '.join(parts) + ' |')
     return medians
