@@ -26,7 +26,7 @@ from std_msgs.msg import String  # noqa: E402
 
 from quad_rl.processes import node_processes  # noqa: E402
 from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
-from quad_rl.ros.protocol import LOOP_QOS, parameter  # noqa: E402
+from quad_rl.ros.protocol import LOOP_SUB_QOS, parameter  # noqa: E402
 from waits import recorded_counts, wait_for  # noqa: E402
 
 # Every node on sim time: their timers (waiting for peers, flushing the bag) are wall time
@@ -60,11 +60,15 @@ class Graph:
         self.odom: list[Odometry] = []
         self.episodes: list[dict] = []
         self.wrench: list[WrenchStamped] = []
-        self.node.create_subscription(Odometry, 'odom', self.odom.append, LOOP_QOS)
+        # The loop's deep history: the controller flies as fast as it can, and an observer
+        # whose thread falls 100 states behind (depth 100, a loaded machine) lost the states
+        # of a whole episode that x_after then looked for.
+        self.node.create_subscription(Odometry, 'odom', self.odom.append, LOOP_SUB_QOS)
         self.node.create_subscription(
-            String, 'episode', lambda m: self.episodes.append(json.loads(m.data)), LOOP_QOS)
+            String, 'episode', lambda m: self.episodes.append(json.loads(m.data)),
+            LOOP_SUB_QOS)
         self.node.create_subscription(WrenchStamped, 'disturbance/wrench', self.wrench.append,
-                                      LOOP_QOS)
+                                      LOOP_SUB_QOS)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self._spinning = threading.Thread(target=self.executor.spin, daemon=True)
@@ -180,6 +184,30 @@ def test_the_describe_service_shows_description_read_only_and_range(graph, node,
     assert descriptor.name == name and descriptor.description
     assert descriptor.read_only == read_only
     assert [(r.from_value, r.to_value) for r in ranges] == ([bounds] if bounds else [])
+
+
+def test_the_probe_keeps_every_state_while_its_thread_is_held_up(graph):
+    # A busy machine, forced: the probe's one executor thread sleeps in a callback for 1 s
+    # while the controller flies on (hundreds of states a second); every state of that
+    # second is still taken after it, one control period after the one before.
+    import time
+    held = threading.Event()
+
+    def hold(_) -> None:
+        if not held.is_set():
+            time.sleep(1.0)
+            held.set()
+    before = len(graph.odom)
+    sub = graph.node.create_subscription(String, 'episode', hold, LOOP_SUB_QOS)
+    try:
+        wait_for(held.is_set, 20, 'the probe held up by a callback')
+    finally:
+        graph.node.destroy_subscription(sub)
+    wait_for(lambda: len(graph.odom) > before + 400, 20, 'the states after the hold')
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+              for m in list(graph.odom)[before:]]
+    steps = [b - a for a, b in zip(stamps, stamps[1:])]  # whole ns: 33 333 333 or ...334
+    assert max(steps) - min(steps) <= 1, sorted(set(steps))[-3:]
 
 
 def test_accepted_changes_apply_as_documented_and_no_node_dies(graph):
