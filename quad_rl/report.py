@@ -12,7 +12,7 @@ import numpy as np
 
 from quad_rl.bags.index import describe_missed
 from quad_rl.bags.reader import Bag
-from quad_rl.bags.topics import BagError, split_topic
+from quad_rl.bags.topics import BagError, split_topic, vehicle_namespace
 from quad_rl.files import write_atomically, write_csv
 
 DEFAULT_TARGET_M = (0.0, 0.0, 1.0)
@@ -108,7 +108,7 @@ def _describe(g: GraphData, text: str) -> None:
 def _load_fleet(graphs: dict[str, GraphData], fleet: dict, rel: str, stamp: int, msg) -> None:
     """One fleet message into its vehicles' series."""
     def vehicle(name: str) -> GraphData:
-        return graphs.setdefault('/' + name.split('/')[0], GraphData())
+        return graphs.setdefault(vehicle_namespace(name), GraphData())
     if rel == 'fleet/state':
         for name, tf in zip(msg.joint_names, msg.transforms):
             g = vehicle(name)
@@ -123,13 +123,13 @@ def _load_fleet(graphs: dict[str, GraphData], fleet: dict, rel: str, stamp: int,
             g.rotor.v.append(float(np.mean(speeds[k:k + 4])) if len(speeds) >= k + 4
                              else np.nan)
     elif rel == 'fleet/reward':  # quad_<n>/<reward record name> per listed vehicle
-        records: dict[str, tuple[list, list]] = {}
+        records: dict[str, tuple[list, list]] = {}  # by vehicle namespace
         for name, value in zip(msg.name, msg.position):
-            names, values = records.setdefault(name.split('/')[0], ([], []))
+            names, values = records.setdefault(vehicle_namespace(name), ([], []))
             names.append(name.partition('/')[2])
             values.append(value)
-        for name, (names, values) in records.items():
-            g = vehicle(name)
+        for ns, (names, values) in records.items():
+            g = graphs.setdefault(ns, GraphData())
             if not g.reward_names:
                 g.reward_names = names
             if names == g.reward_names:

@@ -104,6 +104,12 @@ def episode_record_stamp_ns(info: dict) -> int:
     return int(info.get('end_stamp_ns', info['start_stamp_ns']))
 
 
+def vehicle_namespace(name: str) -> str:
+    """'/quad_<n>' of a fleet message's per-vehicle name ('quad_<n>/base_link',
+    'quad_<n>/rotor_0', 'quad_<n>/reward', ...)."""
+    return '/' + name.split('/')[0]
+
+
 def fleet_vehicles(data) -> list[str]:
     """'/quad_<n>' of each vehicle a fleet/state message lists (its joint names, the body
     frames quad_<n>/base_link), read from the CDR bytes; the names of a layout seen before
@@ -113,7 +119,7 @@ def fleet_vehicles(data) -> list[str]:
             return vehicles
     from quad_rl.cdr import multi_dof_names
     names, end = multi_dof_names(data, 'fleet/state')
-    vehicles = ['/' + name.split('/')[0] for name in names]
+    vehicles = [vehicle_namespace(name) for name in names]
     if len(_FLEET_LAYOUTS) < 64:
         _FLEET_LAYOUTS.append((bytes(data[12:end]), vehicles))
     return vehicles

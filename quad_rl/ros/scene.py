@@ -17,7 +17,7 @@ import time
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import ReliabilityPolicy
 
-from quad_rl.bags.topics import string_data
+from quad_rl.bags.topics import string_data, vehicle_namespace
 from quad_rl.config import field, require
 from quad_rl.cdr import decode_multi_dof, decode_odometry, decode_wrench
 from quad_rl.ros.protocol import LOOP_QOS
@@ -92,7 +92,7 @@ class Fleet:
         except ValueError:
             return
         for name, pose in zip(names, arrays['transforms'].tolist()):
-            vehicle = self.vehicles.setdefault('/' + name.split('/')[0],
+            vehicle = self.vehicles.setdefault(vehicle_namespace(name),
                                                Vehicle(target=self.target))
             vehicle.stamp_ns, vehicle.frame, vehicle.pose = stamp, frame, tuple(pose)
 
@@ -102,7 +102,7 @@ class Fleet:
         except ValueError:
             return
         for name, wrench in zip(names, arrays['wrench'].tolist()):
-            vehicle = self.vehicles.get('/' + name.split('/')[0])
+            vehicle = self.vehicles.get(vehicle_namespace(name))
             if vehicle is not None:
                 vehicle.force = tuple(wrench[:3])
 
