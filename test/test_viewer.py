@@ -42,6 +42,24 @@ def connect(port: int, timeout_s: float = 20.0) -> FoxgloveClient:
             time.sleep(0.1)
 
 
+def collect(client: FoxgloveClient) -> tuple[list, threading.Thread]:
+    """(the data messages the client gets, in order, and the thread that reads them until
+    the client is closed)."""
+    got: list = []
+
+    def read():
+        try:
+            while True:
+                kind, msg = client.next_message()
+                if kind == 'data':
+                    got.append(msg)
+        except OSError:
+            pass
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    return got, reader
+
+
 @pytest.mark.slow
 def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_namespace):
     port = free_port()
@@ -61,18 +79,7 @@ def test_a_websocket_client_sees_the_flight_the_graph_published(ros_env, ros_nam
             'cdr', 'nav_msgs/msg/Odometry', 'ros2msg')
         assert 'geometry_msgs/PoseWithCovariance pose' in odom['schema']
         subs = client.subscribe([f'{ros_namespace}/odom', f'{ros_namespace}/scene'])
-        got: list = []
-
-        def read():
-            try:
-                while True:
-                    kind, msg = client.next_message()
-                    if kind == 'data':
-                        got.append(msg)
-            except OSError:
-                pass
-        reader = threading.Thread(target=read, daemon=True)
-        reader.start()
+        got, reader = collect(client)
         time.sleep(0.5)  # the viewer's subscriptions match the simulator's publishers
         # Composed, so that the test's observer keeps up with the loop however busy the
         # machine; the simulator starts once it, the controller and the viewer listen.
@@ -154,18 +161,7 @@ def test_a_websocket_client_sees_every_vehicle_of_a_fleet(ros_env, rclpy_context
         assert topics[f'{fleet}/fleet/state']['schemaName'] == (
             'sensor_msgs/msg/MultiDOFJointState')
         subs = client.subscribe([f'{fleet}/fleet/state', f'{fleet}/scene'])
-        got: list = []
-
-        def read():
-            try:
-                while True:
-                    kind, msg = client.next_message()
-                    if kind == 'data':
-                        got.append(msg)
-            except OSError:
-                pass
-        reader = threading.Thread(target=read, daemon=True)
-        reader.start()
+        got, reader = collect(client)
         states = node.create_publisher(MultiDOFJointState, f'{fleet}/fleet/state', LOOP_QOS)
         executor = SingleThreadedExecutor(context=rclpy_context)
         executor.add_node(node)
