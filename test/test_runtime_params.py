@@ -198,11 +198,10 @@ def test_the_probe_keeps_every_state_while_its_thread_is_held_up(graph):
             time.sleep(1.0)
             held.set()
     before = len(graph.odom)
-    sub = graph.node.create_subscription(String, 'episode', hold, LOOP_SUB_QOS)
-    try:
-        wait_for(held.is_set, 20, 'the probe held up by a callback')
-    finally:
-        graph.node.destroy_subscription(sub)
+    # Left subscribed (it holds only once): destroying a subscription while the probe's
+    # executor spins in its thread once left that executor dead (a loaded fresh clone).
+    graph.node.create_subscription(String, 'episode', hold, LOOP_SUB_QOS)
+    wait_for(held.is_set, 20, 'the probe held up by a callback')
     wait_for(lambda: len(graph.odom) > before + 400, 20, 'the states after the hold')
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
               for m in list(graph.odom)[before:]]
