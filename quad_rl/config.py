@@ -71,7 +71,8 @@ def require(ok: bool, name: str, value: Any, expected: str) -> None:
 
 def _finite(value: Any) -> bool:
     try:
-        return isinstance(value, (int, float)) and math.isfinite(value)
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+            math.isfinite(value)
     except OverflowError:  # an int no float holds
         return False
 

@@ -31,8 +31,9 @@ class DisturbanceConfig:
                 'an integer >= 0')
 
 
-def _nest(params: Mapping[str, Any]) -> dict[str, Any]:
-    """Dotted ROS names ('sine.amplitude_n') to nested mappings."""
+def _nest(params: Mapping[str, Any], where: str = '') -> dict[str, Any]:
+    """Dotted ROS names ('sine.amplitude_n') to nested mappings; ``where`` is the dotted name
+    of the section ``params`` are in (for errors)."""
     nested: dict[str, Any] = {}
     for key, value in params.items():
         if value is None:
@@ -41,8 +42,8 @@ def _nest(params: Mapping[str, Any]) -> dict[str, Any]:
         head, _, rest = str(key).partition('.')
         if rest or isinstance(value, Mapping):
             section = nested.setdefault(head, {})
-            require(isinstance(section, dict), head, section, 'a parameter section')
-            section.update(_nest({rest: value} if rest else value))
+            require(isinstance(section, dict), where + head, section, 'a parameter section')
+            section.update(_nest({rest: value} if rest else value, f'{where}{head}.'))
         else:
             nested[head] = value
     return nested

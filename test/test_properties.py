@@ -553,6 +553,9 @@ def test_disturbance_parameters_are_a_disturbance_or_one_line(params):
 
 
 @profile(150)
+@example(('arma_wind', ('correlation_time_s', 1.0e16)))  # chi1 = exp(-dt / tau) rounds to 1
+@example(('arma_wind', ('ar', [False])))                  # a bool is no coefficient
+@example(('arma_wind', ('ar', {'': False, '.nan': 0})))   # '' a value, then a section
 @given(st.sampled_from(sorted(MODELS)).flatmap(
     lambda model: st.tuples(st.just(model), one_field_of(MODELS[model].config_class))))
 def test_one_bad_disturbance_parameter_is_named(item):

@@ -102,10 +102,9 @@ def build_model(model: str, params: Mapping[str, Any] | None = None,
             else 'model', model, f'one of {", ".join(MODEL_NAMES)}')
     cls = MODELS[model]
     try:
-        config = from_mapping(cls.config_class, dict(params or {}))
+        return cls(from_mapping(cls.config_class, dict(params or {})), dt_s)
     except ConfigError as exc:
         raise ConfigError(f'{name}.{exc}') from None
-    return cls(config, dt_s)
 
 
 def build_disturbance(spec: Sequence[Mapping[str, Any]] | Mapping[str, Any],

@@ -118,6 +118,11 @@ class ArmaWind(DisturbanceModel):
         config = ArmaWindConfig() if config is None else config
         config.validate()
         self.ar, self.ma = arma_coefficients(config, dt_s)
+        # The default AR(1)'s chi1 = exp(-dt / correlation_time_s) is 1.0 in floating point
+        # once dt / correlation_time_s is below half an ulp: a random walk, not stationary.
+        require(bool(config.ar) or config.p == 0 or self.ar[0] < 1.0, 'correlation_time_s',
+                config.correlation_time_s, f'exp(-dt / correlation_time_s) < 1 at dt = {dt_s:g} s '
+                f'(a correlation time below about {dt_s * 2.0 ** 54:.3g} s)')
         self._a, self._b, self._c, _ = _arma_state_space(self.ar, self.ma)
         unit_variance = arma_unit_variance(self.ar, self.ma)
         self.innovation_std_mps = np.asarray(config.std_mps, dtype=float) / math.sqrt(
