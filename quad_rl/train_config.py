@@ -77,6 +77,9 @@ class TrainConfig:
     step_timeout_s: float = field(1.5, 'A step with no answer for this long, s, means a node '
                                   'went quiet if one does not answer a probe (or its process '
                                   'exited, which is seen at once); a normal step takes ~1 ms.')
+    peer_timeout_s: float = field(10.0, "Over the graph: how long the learner waits for its "
+                                  "envs' nodes to appear (their topics and services matched) "
+                                  'before it names the missing ones and exits 2, s.')
 
     def validate(self) -> None:
         require(self.algo in ALGOS, 'algo', self.algo, f'one of {", ".join(ALGOS)}')
@@ -110,8 +113,10 @@ class TrainConfig:
                 f'one of {", ".join(NODE_LOSS_POLICIES)}')
         require(isinstance(self.node_wait_s, (int, float)) and self.node_wait_s >= 0,
                 'node_wait_s', self.node_wait_s, 'a value >= 0')
-        require(isinstance(self.step_timeout_s, (int, float)) and self.step_timeout_s > 0,
-                'step_timeout_s', self.step_timeout_s, 'a value > 0')
+        for name in ('step_timeout_s', 'peer_timeout_s'):
+            value = getattr(self, name)
+            require(isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and value > 0, name, value, 'a value > 0')
         # Only its type: the run it names is checked when training starts (warm_start_source),
         # so this run's config still loads once that folder is gone.
         require(isinstance(self.init_from, str), 'init_from', self.init_from,

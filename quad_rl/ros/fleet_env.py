@@ -418,7 +418,7 @@ def fleet_vec_env(cfg: TrainConfig, log_dir: Path | None = None) -> FleetVecEnv:
         for j in range(cfg.n_envs // cfg.fleet_size):
             links.append(FleetLink(j, cfg.fleet_size, task, sim, reward, cfg.graph,
                                    cfg.disturbance or None, cfg.step_timeout_s, log_dir,
-                                   publish_clock=j == 0))
+                                   publish_clock=j == 0, peer_timeout_s=cfg.peer_timeout_s))
     except BaseException:
         for link in links:
             link.close()

@@ -360,6 +360,7 @@ def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None):
             log_dir=None if log_dir is None else log_dir / namespace.strip('/'),
             disturbance=cfg.disturbance or None,
             on_node_loss=cfg.on_node_loss, node_wait_s=cfg.node_wait_s,
-            step_timeout_s=cfg.step_timeout_s, publish_clock=publish_clock)
+            step_timeout_s=cfg.step_timeout_s, peer_timeout_s=cfg.peer_timeout_s,
+            publish_clock=publish_clock)
     namespaces = env_namespaces(cfg)
     return LockstepVecEnv([make(ns, ns == namespaces[0]) for ns in namespaces])
