@@ -16,8 +16,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'quad_rl'
 ROS_SIDE = 'quad_rl.ros'
-# On top of both layers: wires the core to the ROS side (docs/design.md §1).
-ENTRY_POINTS = ('quad_rl.cli',)
+# On top of both layers: wire the core to the ROS side (docs/design.md §1).
+ENTRY_POINTS = ('quad_rl.cli', 'quad_rl.registration')
 # Top-level distributions that are ROS: rclpy, the message and service packages, ament_index.
 ROS_ROOTS = ('rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs', 'std_msgs',
              'sensor_msgs', 'nav_msgs', 'geometry_msgs', 'visualization_msgs', 'tf2_msgs',
