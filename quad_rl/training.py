@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.save_util import load_from_zip_file
 
 from quad_rl.config import ConfigError, dump_yaml, first_line
 from quad_rl.evaluation import (SERIES, deterministic_act, evaluate, fly_and_score,
@@ -91,15 +92,16 @@ class Envs:
                 'episode_sums': episode_sums.copy(),
                 'rng': (random.getstate(), np.random.get_state(), torch.get_rng_state())}
 
-    def restore(self, state: dict, model) -> None:
+    def restore(self, state: dict, last_obs: np.ndarray) -> None:
         """Replay each env's episode in flight; it must come back to the observation the
-        model continues from. Then the sums and the generators, last."""
+        model continues from (``last_obs``, one row per env). Then the sums and the
+        generators, last."""
         import torch
         for i, (env, record) in enumerate(zip(self.base.envs, state['episodes'])):
             obs = env.replay_episode(record)[None]
             if self.vecnorm is not None:
                 obs = self.vecnorm.normalize_obs(obs)
-            if not np.array_equal(obs[0], model._last_obs[i]):
+            if not np.array_equal(obs[0], last_obs[i]):
                 raise RuntimeError(f'env {i} did not come back to its checkpoint state on '
                                    'resume: expected the same task, simulator and reward '
                                    'configuration as the run that wrote it')
@@ -255,18 +257,21 @@ def load_checkpoint(directory: Path, cfg: TrainConfig, envs: Envs):
     latest = directory / 'latest.zip'
     if not latest.exists():
         return None, None
-    state = None
+    state = last_obs = None
     if (directory / RESUME_STATE).exists() and envs.replayable:
         state = pickle.loads((directory / RESUME_STATE).read_bytes())
+        # The observation the checkpoint's model continues from, as SB3 saved it.
+        saved, _, _ = load_from_zip_file(latest, device='cpu')
+        if state['timesteps'] == saved['num_timesteps']:
+            last_obs = saved['_last_obs']
+        else:
+            state = None  # written by another checkpoint than this model's (a crash between)
     model = algorithm_class(cfg.algo).load(str(latest), env=envs.top, device='cpu',
                                            force_reset=state is None)
-    if state is not None and state['timesteps'] != model.num_timesteps:
-        state = None  # written by another checkpoint than this model's (a crash between)
-        model._last_obs = None
     if (directory / REPLAY_BUFFER).exists() and getattr(model, 'replay_buffer', None) is not None:
         model.load_replay_buffer(str(directory / REPLAY_BUFFER))
     if state is not None:
-        envs.restore(state, model)
+        envs.restore(state, last_obs)
     return model, state
 
 
