@@ -616,11 +616,10 @@ def test_validation_of_a_parameter_change_is_one_line(changes):
 
 
 def test_set_parameters_on_a_node_accepts_or_refuses_in_one_line(rclpy_context):
-    from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from quad_rl.ros.params import _plain, declare_config, runtime_parameters
+    from quad_rl.ros.params import ConfigNode, _plain, declare_config, runtime_parameters
 
-    node = Node('properties', context=rclpy_context)
+    node = ConfigNode('properties', context=rclpy_context)
     applied, seen = {}, Counter()
 
     def snapshot(names):

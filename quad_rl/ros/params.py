@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Iterable, TypeVar
+from typing import Any, Iterable, TypeVar
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -19,7 +19,39 @@ C = TypeVar('C')
 INT64 = 2**63 - 1
 
 
-def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
+class ConfigNode(Node):
+    """A node whose parameters are config dataclass fields (:func:`declare_config`). Every
+    parameter rcl gives it (parameter files, ``-p``, ``parameter_overrides``) is declared as it
+    is made (rclpy's ``automatically_declare_parameters_from_overrides``), so the values given
+    and the names no config knows are read through rclpy's public API; ``config_parameters``
+    are the names its configs declared."""
+
+    def __init__(self, node_name: str, **kwargs):
+        super().__init__(node_name, automatically_declare_parameters_from_overrides=True,
+                         **kwargs)
+        self.config_parameters: set[str] = set()
+
+
+def declare(node: Node, name: str, value: Any, descriptor: ParameterDescriptor):
+    """Declare ``name`` with ``descriptor`` and the default ``value``, or the value the node was
+    given (declared as the node was made, without a descriptor: declared again with it).
+
+    Returns:
+        (the parameter, the value given or None).
+
+    Raises:
+        InvalidParameterValueException: The value given is outside the descriptor's range.
+    """
+    given = None
+    if node.has_parameter(name):
+        given = _plain(node.get_parameter(name).value)
+        node.undeclare_parameter(name)
+    if isinstance(node, ConfigNode):
+        node.config_parameters.add(name)
+    return node.declare_parameter(name, value, descriptor), given
+
+
+def declare_config(node: ConfigNode, cls: type[C], only: Iterable[str] | None = None,
                    read_only: bool = False) -> C:
     """Declare one ROS parameter per dataclass field (or the ``only`` ones), with the field's
     docstring as description, and build the validated config from their values (parameter
@@ -43,10 +75,10 @@ def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
             descriptor.floating_point_range = [FloatingPointRange(
                 from_value=-math.inf if low is None else low,
                 to_value=math.inf if high is None else high, step=0.0)]
+        given = _plain(node.get_parameter(f.name).value) if node.has_parameter(f.name) else None
         try:
-            param = node.declare_parameter(f.name, value, descriptor)
+            param, _ = declare(node, f.name, value, descriptor)
         except InvalidParameterValueException:  # a given value outside the range
-            given = _plain(node._parameter_overrides[f.name].value)
             from_mapping(cls, {f.name: given}, where=node.get_name())  # says why, one line
             raise ConfigError(f'{f.name}={given!r} is invalid: expected a value in '
                               f'[{low}, {high}]') from None
@@ -54,17 +86,18 @@ def declare_config(node: Node, cls: type[C], only: Iterable[str] | None = None,
     return from_mapping(cls, values, where=node.get_name())
 
 
-def reject_unknown_parameters(node: Node) -> None:
+def reject_unknown_parameters(node: ConfigNode) -> None:
     """A parameter given to the node (parameter file, ``-p`` or ``parameter_overrides``) that
-    it did not declare is a one-line ConfigError: rclpy would silently ignore it, so a typo
-    (``mas_kg:=0.03``) would fly the default. Call it after the node's last declaration."""
-    declared = set(node._parameters)
-    for name, param in node._parameter_overrides.items():
-        if name in declared or name.partition('.')[0] in ROS_OWN_PARAMETERS:
+    none of its configs declared is a one-line ConfigError: rclpy would silently ignore it, so
+    a typo (``mas_kg:=0.03``) would fly the default. Call it after the node's last
+    declare_config."""
+    known = node.config_parameters
+    for name, param in sorted(node.get_parameters_by_prefix('').items()):
+        if name in known or name.partition('.')[0] in ROS_OWN_PARAMETERS:
             continue
         raise ConfigError(f'{node.get_name()}.{name} is not a known parameter (given '
                           f'{_plain(param.value)!r}): expected one of '
-                          f'{", ".join(sorted(declared - set(ROS_OWN_PARAMETERS)))}')
+                          f'{", ".join(sorted(known - set(ROS_OWN_PARAMETERS)))}')
 
 
 def runtime_parameters(node: Node, classes: Iterable[type], apply) -> None:

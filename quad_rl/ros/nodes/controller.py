@@ -7,14 +7,14 @@ import dataclasses
 import sys
 import time
 
-from rclpy.node import Node
 from rclpy.task import Future
 
 from quad_rl.config import field, require
 from quad_rl.physics import SimConfig
 from quad_rl.pid_control import CascadedPid, PidConfig
 from quad_rl.pilot import OnnxPilot, PolicyPilot
-from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
+from quad_rl.ros.params import (ConfigNode, declare_config, reject_unknown_parameters,
+                                runtime_parameters)
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
                                   state_of)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
@@ -65,7 +65,7 @@ class EpisodeConfig:
                 'empty when policy_run is set (one policy at a time)')
 
 
-class ControllerNode(Node):
+class ControllerNode(ConfigNode):
     """Waits until the simulator's odom, rotor_cmd and reset endpoints are matched, then for
     each episode: resets the controller, resets the peers and the simulator
     (:class:`LockstepClient`) and answers every new state on ``odom`` with a rotor command

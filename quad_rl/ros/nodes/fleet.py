@@ -40,7 +40,7 @@ from quad_rl.physics import QuadrotorSim, SimConfig
 from quad_rl.reward import MultiPidReward, RewardConfig
 from quad_rl.cdr import header_frame_id
 from quad_rl.ros.nodes.disturbance import DisturbanceNode, build_from_parameters
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (CLOCK, FLEET_COMMAND, FLEET_DISTURBANCE, FLEET_DISTURBANCE_RESET,
                                   FLEET_EPISODE, FLEET_RESET, FLEET_REWARD,
                                   FLEET_REWARD_DESCRIPTION, FLEET_REWARD_RESET, FLEET_STATE,
@@ -113,7 +113,7 @@ def screened(node: Node, layout: FleetLayout, data, last_ns: int, consequence: s
     return t, indices, poses, twists
 
 
-class FleetSimulatorNode(Node):
+class FleetSimulatorNode(ConfigNode):
     """K vehicles in lockstep: see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -263,7 +263,7 @@ class FleetRewardConfig:
                 'reward_subscribers', self.reward_subscribers, 'an integer >= 0')
 
 
-class FleetRewardNode(Node):
+class FleetRewardNode(ConfigNode):
     """The reward of each vehicle a fleet state lists: see the module docstring. Each vehicle
     has its own evaluators (and, in learned mode, its own attention), as each in-process env
     has: the attention over a batch is not the attention of one vehicle to the last bit."""

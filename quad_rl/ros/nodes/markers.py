@@ -16,12 +16,11 @@ import sys
 
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import MultiDOFJointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (FLEET_DISTURBANCE, FLEET_REWARD_DESCRIPTION, FLEET_STATE,
                                   LATCHED_QOS, ODOM, REWARD_DESCRIPTION, WRENCH,
                                   is_fleet_namespace, ns_to_stamp)
@@ -32,7 +31,7 @@ MARKERS = 'markers'
 VEHICLE, TARGET, DISTURBANCE = 0, 1, 2  # marker ids within a namespace
 
 
-class MarkersNode(Node):
+class MarkersNode(ConfigNode):
     """Subscribes to each namespace's odom, wrench and reward description and publishes the
     markers of the namespaces whose state is new after each sampling round."""
 

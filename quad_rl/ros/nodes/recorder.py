@@ -30,7 +30,7 @@ from quad_rl.bags.topics import (FLEET_TOPICS, LATCHED_TOPICS, LOOP_TOPICS, OTHE
 from quad_rl.bags.index import describe_missed
 from quad_rl.bags.writer import BagWriter
 from quad_rl.config import ConfigError, field, require
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import LATCHED_QOS, RECORDER_MATCHED
 from quad_rl.ros.runtime import run_node, wall_timer
 
@@ -124,7 +124,7 @@ def resolve_topics(cfg: RecorderConfig) -> list[tuple[str, str, str]]:
     return out
 
 
-class RecorderNode(Node):
+class RecorderNode(ConfigNode):
     """Subscribes raw to every configured topic and writes what arrives to one bag."""
 
     def __init__(self, **kwargs):

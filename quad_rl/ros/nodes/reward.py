@@ -44,14 +44,13 @@ from pathlib import Path
 import rclpy.logging
 from nav_msgs.msg import Odometry
 from rcl_interfaces.srv import SetParameters
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, first_line, require
 from quad_rl.files import write_atomically
 from quad_rl.reward import MultiPidReward, RewardConfig
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, LOOP_SUB_QOS, ODOM,
                                   REWARD, REWARD_DESCRIPTION, REWARD_RESET, answer_reset,
                                   parse_reset, reward_encoder, reward_record, screen_state)
@@ -105,7 +104,7 @@ def mode_summary(cfg: RewardConfig, node_cfg: RewardNodeConfig) -> str:
     return ' '.join(parts)
 
 
-class RewardNode(Node):
+class RewardNode(ConfigNode):
     """Answers every new state on ``odom`` with its reward on ``reward`` (see the module
     docstring for the topics, the service and the message layout)."""
 

@@ -12,14 +12,14 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.srv import SetParameters
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
-from quad_rl.ros.params import declare_config, reject_unknown_parameters, runtime_parameters
+from quad_rl.ros.params import (ConfigNode, declare_config, reject_unknown_parameters,
+                                runtime_parameters)
 from quad_rl import cdr
 from quad_rl.ros.protocol import (CLOCK, CONTINUE_FIELDS, EPISODE, EPISODE_FIELDS, LOOP_QOS,
                                   LOOP_SUB_QOS, ODOM, ROTOR_CMD, ROTOR_SPEED, SIM_RESET,
@@ -58,7 +58,7 @@ def body_frame(namespace: str) -> str:
     return (namespace.strip('/') + '/base_link').lstrip('/')
 
 
-class SimulatorNode(Node):
+class SimulatorNode(ConfigNode):
     """Lockstep protocol:
 
     * ``reset`` (rcl_interfaces/srv/SetParameters) starts an episode; optional parameters

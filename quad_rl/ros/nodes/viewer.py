@@ -13,13 +13,12 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from rclpy.node import Node
 from std_msgs.msg import String
 
 from quad_rl.bags.topics import FLEET_TOPICS, LOOP_TOPICS, header_stamp_ns, typestore
 from quad_rl.config import field, require
 from quad_rl.ros.nodes.recorder import message_class
-from quad_rl.ros.params import declare_config, reject_unknown_parameters
+from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (FLEET_DISTURBANCE, FLEET_REWARD_DESCRIPTION, FLEET_STATE,
                                   LATCHED_QOS, REWARD_DESCRIPTION, is_fleet_namespace)
 from quad_rl.ros.runtime import run_node
@@ -51,7 +50,7 @@ def ros_channel(topic: str, msgtype: str):
         name=msgtype, encoding='ros2msg', data=msgdef.encode()))
 
 
-class ViewerNode(Node):
+class ViewerNode(ConfigNode):
     """Subscribes raw to each namespace's loop topics and logs them to Foxglove channels of
     the same names; each odom also moves the namespace's 3D scene (``<ns>/scene``)."""
 
