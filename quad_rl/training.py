@@ -9,6 +9,7 @@ import json
 import os
 import pickle
 import random
+import shutil
 import sys
 import threading
 import time
@@ -499,9 +500,17 @@ def train(cfg: TrainConfig, out_root: Path, run_dir: Path | None = None,
     checkpoints = run_dir / 'checkpoints'
     # A resumed run goes on from its own checkpoint, not from init_from again.
     source = None if (checkpoints / 'latest.zip').exists() else warm_start_source(cfg)
+    fresh = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(dump_yaml(dataclasses.asdict(cfg)))
-    base = vec_env_factory(cfg, run_dir / 'logs')
+    try:
+        base = vec_env_factory(cfg, run_dir / 'logs')
+    except BaseException:
+        # No env (a node missing, a bad value): a new run folder holding only its config goes
+        # (one with node logs stays, for what they say).
+        if fresh and [p.name for p in run_dir.iterdir()] == ['config.yaml']:
+            shutil.rmtree(run_dir)
+        raise
     monitor = VecMonitor(base)
     monitor.seed(cfg.seed)
     vecnorm = None

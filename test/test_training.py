@@ -444,15 +444,16 @@ def test_controller_node_flies_a_trained_policy_like_the_in_process_twin(ros_env
 
 
 @pytest.mark.slow
-def test_the_learner_executable_names_the_missing_peers(ros_env):
+def test_the_learner_executable_names_the_missing_peers(ros_env, tmp_path):
     proc = subprocess.run([str(node_executable('learner')), '--n-envs', '1', '--steps', '64',
-                           '--no-record', '--ros-args', '-p', 'seed:=3', '-p',
-                           'peer_timeout_s:=2.0'],
+                           '--no-record', '--out', str(tmp_path), '--ros-args', '-p',
+                           'seed:=3', '-p', 'peer_timeout_s:=2.0'],
                           env=ros_env, capture_output=True, text=True, timeout=60)
     errors = [line for line in proc.stderr.splitlines() if 'error' in line]
     assert proc.returncode == 2
     assert len(errors) == 1 and 'missing simulator odom publisher' in errors[0], proc.stderr
     assert 'after 2.0 s' in errors[0], errors[0]  # the wait the user asked for
+    assert not list(tmp_path.iterdir())  # no run folder of a run that never started
 
 
 @pytest.mark.slow
