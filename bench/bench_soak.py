@@ -38,7 +38,7 @@ def soak(steps: int, sample_s: float, seed: int, noise: float, reward_mode: str,
 
     from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.lockstep_env import LockstepHoverEnv
-    from quad_rl.reward import RewardConfig
+    from quad_rl.control.reward import RewardConfig
 
     apply_ros_environment()
     env = LockstepHoverEnv(reward=RewardConfig(mode=reward_mode), mode='composed',

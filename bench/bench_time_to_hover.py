@@ -21,8 +21,8 @@ from quad_rl.files import write_atomically
 from quad_rl.paths import config_dir
 from quad_rl.processes import apply_ros_environment
 from quad_rl.ros.lockstep_env import graph_vec_env
-from quad_rl.train_config import load_train_config
-from quad_rl.training import train
+from quad_rl.learning.train_config import load_train_config
+from quad_rl.learning.training import train
 
 
 def run(graph: str, out: Path, fleet: int = 0) -> tuple[Path, float, tuple[float, float]]:

@@ -1,4 +1,4 @@
-# Parameters of the controller node; defaults in quad_rl/pid_control.py (PidConfig) and
+# Parameters of the controller node; defaults in quad_rl/control/pid_control.py (PidConfig) and
 # quad_rl/ros/nodes/controller.py (EpisodeConfig).
 # /**/controller: the controller node in any namespace (rcl matches full node names: a bare
 # `controller:` would reach /controller only).

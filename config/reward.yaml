@@ -1,4 +1,4 @@
-# Reward node parameters (quad_rl.reward.RewardConfig holds the same defaults; this file may
+# Reward node parameters (quad_rl.control.reward.RewardConfig holds the same defaults; this file may
 # only override them). Every reward, Q value and env_reward lies in [q_min, 2].
 # /**/reward: the reward node in any namespace (rcl matches full node names: a bare
 # `reward:` would reach /reward only).

@@ -1,5 +1,5 @@
 # Parameters of the simulator node (ros2 run quad_rl simulator --ros-args --params-file ...).
-# Every parameter and its default is in quad_rl/physics.py (SimConfig); list here only what a
+# Every parameter and its default is in quad_rl/sim/physics.py (SimConfig); list here only what a
 # run changes. The values below are the defaults, shown for reference.
 # /**/simulator: the simulator node in any namespace (rcl matches full node names: a bare
 # `simulator:` would reach /simulator only).

@@ -18,14 +18,14 @@ import numpy as np
 
 from quad_rl.config import (ConfigError, FIRST_EVAL_SEED, first_line, load_ros_yaml, merge,
                             read_ros_value, require, split_params)
-from quad_rl.pretrained import POLICIES as PRETRAINED
+from quad_rl.learning.pretrained import POLICIES as PRETRAINED
 
 
 def make_vec_env(cfg, log_dir: Path):
-    """A run's envs (see quad_rl.training.VecEnvFactory): in process, or over the ROS graph,
-    whose side is imported only when a graph run asks for it."""
+    """A run's envs (see quad_rl.learning.training.VecEnvFactory): in process, or over the
+    ROS graph, whose side is imported only when a graph run asks for it."""
     if cfg.graph == 'in-process':
-        from quad_rl.training import in_process_vec_env
+        from quad_rl.learning.training import in_process_vec_env
         return in_process_vec_env(cfg, log_dir)
     from quad_rl.ros.lockstep_env import graph_vec_env
     return graph_vec_env(cfg, log_dir)
@@ -43,8 +43,8 @@ def _thread_error_in_one_line(args) -> None:
 
 def _fly(args) -> int:
     from quad_rl.paths import config_dir
-    from quad_rl.physics import SimConfig
-    from quad_rl.pid_control import PidConfig
+    from quad_rl.sim.physics import SimConfig
+    from quad_rl.control.pid_control import PidConfig
     from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.nodes.controller import EpisodeConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
@@ -56,8 +56,8 @@ def _fly(args) -> int:
     ctrl_params.update(episodes=args.episodes, seed=args.seed)
     flown = 'the PID controller'
     if args.policy:
-        from quad_rl.pilot import read_sidecar
-        from quad_rl.pretrained import POLICIES, policy_onnx
+        from quad_rl.control.pilot import read_sidecar
+        from quad_rl.learning.pretrained import POLICIES, policy_onnx
         onnx = policy_onnx(args.policy)
         meta = read_sidecar(onnx)
         ctrl_params['policy_onnx'] = str(onnx.resolve())
@@ -118,9 +118,9 @@ def _flight_report(traj: np.ndarray, target: np.ndarray, episode_steps: int, out
     """flight.csv (every state), flight.png and report.md: per episode the distance to the
     target at the start, at 3 s, at the end, and its mean over the last 5 s (the
     evaluation's metric)."""
-    from quad_rl.evaluation import LAST_S
+    from quad_rl.learning.evaluation import LAST_S
     from quad_rl.files import write_atomically
-    from quad_rl.plots import plot_flight
+    from quad_rl.analysis.plots import plot_flight
 
     write_atomically(out / 'flight.csv', lambda tmp: np.savetxt(
         tmp, traj, delimiter=',', header='t_s,x_m,y_m,z_m', comments=''))
@@ -154,7 +154,7 @@ def train_config(args):
     parameters (``args.ros_params``, see learner_main) and then the options over it, and no
     changes."""
     from quad_rl.paths import config_dir
-    from quad_rl.train_config import load_train_config, resume_config
+    from quad_rl.learning.train_config import load_train_config, resume_config
     namespaces = {'namespaces': args.namespaces, 'n_envs': args.n_envs or len(args.namespaces)} \
         if args.namespaces else {'n_envs': args.n_envs}
     overrides = {'algo': args.algo, 'seed': args.seed, 'graph': args.graph,
@@ -184,8 +184,8 @@ def bag_name(run_dir: Path) -> str:
 
 def _train(args) -> int:
     from quad_rl.processes import NodeLost, apply_ros_environment
-    from quad_rl.train_config import record_resume, warm_start_source
-    from quad_rl.training import request_stop, run_dir_for, train
+    from quad_rl.learning.train_config import record_resume, warm_start_source
+    from quad_rl.learning.training import request_stop, run_dir_for, train
 
     started, cpu_before = time.monotonic(), os.times()
     cfg, changes = train_config(args)
@@ -269,7 +269,7 @@ def _serve(args) -> int:
     from quad_rl.paths import config_dir
     from quad_rl.ros.peers import node_set_parameters, serve
     from quad_rl.ros.protocol import env_namespace
-    from quad_rl.train_config import load_train_config, require_namespaces
+    from quad_rl.learning.train_config import load_train_config, require_namespaces
 
     require_namespaces('--namespaces', args.namespaces)
     cfg = load_train_config(args.config or config_dir() / 'train_hover.yaml')
@@ -285,8 +285,8 @@ def _serve(args) -> int:
 
 
 def _eval(args) -> int:
-    from quad_rl.evaluation import evaluate, plot_evaluation
-    from quad_rl.train_config import load_train_config
+    from quad_rl.learning.evaluation import evaluate, plot_evaluation
+    from quad_rl.learning.train_config import load_train_config
 
     run_dir = Path(args.run)
     cfg = load_train_config(run_dir / 'config.yaml')
@@ -301,7 +301,7 @@ def _eval(args) -> int:
 
 
 def _export(args) -> int:
-    from quad_rl.export import export_onnx, onnx_deviation, recorded_observations
+    from quad_rl.learning.export import export_onnx, onnx_deviation, recorded_observations
 
     onnx, sidecar = export_onnx(Path(args.run), args.out)
     observations = recorded_observations(Path(args.run), args.check)
@@ -334,7 +334,7 @@ def _bench(args) -> int:
 
 
 def _report(args) -> int:
-    from quad_rl.report import write_report
+    from quad_rl.analysis.report import write_report
 
     out = Path(args.out) if args.out else Path('runs') / 'report' / Path(args.bag).name
     result = write_report(args.bag, out, episode_figures=args.episode_figures)
@@ -495,15 +495,15 @@ def _pass_on(name: str, argv: list[str]) -> int:
         from quad_rl.experiments.tune_cli import main as tune_main
         return tune_main(argv)
     if name == 'robustness':
-        from quad_rl.robustness import main as robustness_main
+        from quad_rl.learning.robustness import main as robustness_main
         return robustness_main(argv)
     if name == 'focus':
-        from quad_rl.focus import main as focus_main
+        from quad_rl.control.focus import main as focus_main
         return focus_main(argv)
     if name == 'replay':
         from quad_rl.ros.nodes.replay import main as replay_main
         return replay_main(argv, prog='quad-rl replay')
-    from quad_rl.disturbance_cli import main as disturbances_main
+    from quad_rl.disturbances.cli import main as disturbances_main
     return disturbances_main(argv)
 
 

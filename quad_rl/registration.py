@@ -13,10 +13,10 @@ def make_env(graph: str = 'in-process', namespace: str = '', task: dict | None =
              disturbance: dict | None = None, **graph_options):
     """The env of ``gymnasium.make('quad_rl/Hover-v0', ...)``: the hover task with the
     overrides of a training YAML's ``task``, ``sim``, ``reward`` (default mode env) and
-    ``disturbance`` sections, in process (``quad_rl.hover_env.HoverEnv``) or over the graph
+    ``disturbance`` sections, in process (``quad_rl.sim.hover_env.HoverEnv``) or over the graph
     (``quad_rl.ros.lockstep_env.LockstepHoverEnv`` with its simulator and reward nodes under
     ``namespace``; ``graph_options`` are its keyword arguments, e.g. ``step_timeout_s``)."""
-    from quad_rl.train_config import TrainConfig
+    from quad_rl.learning.train_config import TrainConfig
     cfg = TrainConfig(graph=graph, task=task or {}, sim=sim or {},
                       reward=reward or {'mode': 'env'}, disturbance=disturbance or {})
     cfg.validate()
@@ -24,7 +24,7 @@ def make_env(graph: str = 'in-process', namespace: str = '', task: dict | None =
         if namespace or graph_options:
             raise ConfigError(f'namespace={namespace!r}, {graph_options} are invalid in '
                               'process: expected them only with a graph')
-        from quad_rl.evaluation import in_process_env
+        from quad_rl.learning.evaluation import in_process_env
         return in_process_env(cfg)
     from quad_rl.ros.lockstep_env import LockstepHoverEnv
     return LockstepHoverEnv(*cfg.configs(), mode=graph, namespace=namespace,

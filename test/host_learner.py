@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.sim.hover_env import HoverTaskConfig
 from quad_rl.processes import apply_ros_environment
 from quad_rl.ros.lockstep_env import LockstepHoverEnv
 

@@ -27,19 +27,19 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from quad_rl.config import ConfigError, from_mapping, load_ros_yaml, split_params  # noqa: E402
-from quad_rl.disturbance_params import parse_ros_parameters  # noqa: E402
+from quad_rl.disturbances.params import parse_ros_parameters  # noqa: E402
 from quad_rl.disturbances import build_disturbance  # noqa: E402
 from quad_rl.paths import share_dir  # noqa: E402
 from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
-from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
+from quad_rl.sim.hover_env import HoverTaskConfig  # noqa: E402
 from quad_rl.ros.nodes.controller import EpisodeConfig  # noqa: E402
 from quad_rl.ros.protocol import (LOOP_QOS, ROTOR_NAMES, parameter, stamp_ns,  # noqa: E402
                                   ticks_to_stamp)
 from quad_rl.ros.nodes.simulator import SimulatorNodeConfig  # noqa: E402
-from quad_rl.physics import RPM_TO_RAD_S, SimConfig  # noqa: E402
-from quad_rl.pid_control import PidConfig  # noqa: E402
-from quad_rl.reward import RewardConfig  # noqa: E402
-from quad_rl.train_config import load_train_config  # noqa: E402
+from quad_rl.sim.physics import RPM_TO_RAD_S, SimConfig  # noqa: E402
+from quad_rl.control.pid_control import PidConfig  # noqa: E402
+from quad_rl.control.reward import RewardConfig  # noqa: E402
+from quad_rl.learning.train_config import load_train_config  # noqa: E402
 
 NAN, INF = float('nan'), float('inf')
 PYB_HZ, TICKS = 240, 8                 # the simulator's default rates: 30 Hz control

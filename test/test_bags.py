@@ -133,7 +133,7 @@ def test_a_bad_bag_is_a_one_line_error_with_status_2(tmp_path, ros_env, kind, co
 def flight_bag(path: Path, with_reward: bool, states: int = 30) -> Path:
     """A bag of /q's odom and rotor_speed (a PID flight) and, ``with_reward``, its reward."""
     import numpy as np
-    from quad_rl.reward import NUM_EVALUATORS
+    from quad_rl.control.reward import NUM_EVALUATORS
     store = typestore()
     T = store.types
     names = (['reward', 'env_reward'] + [f'q_{i}' for i in range(NUM_EVALUATORS)]
@@ -179,8 +179,8 @@ def flight_bag(path: Path, with_reward: bool, states: int = 30) -> Path:
 @pytest.mark.parametrize('with_reward', [False, True], ids=['pid', 'rewarded'])
 def test_a_bag_without_reward_gets_no_reward_panels(tmp_path, with_reward):
     import matplotlib.pyplot as plt
-    from quad_rl.report import (NO_REWARD, episode_figure, load, overview_figure,
-                                write_report)
+    from quad_rl.analysis.report import (NO_REWARD, episode_figure, load, overview_figure,
+                                         write_report)
     bag = flight_bag(tmp_path / 'bag', with_reward)
     with Bag(bag) as b:
         graphs = load(b)

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from quad_rl.cli import build_parser, train_config
-from quad_rl.disturbance_cli import build_parser as disturbances_parser
+from quad_rl.disturbances.cli import build_parser as disturbances_parser
 from quad_rl.paths import share_dir
 
 SUBCOMMANDS = ['fly', 'train', 'serve', 'eval', 'bench', 'report', 'info', 'experiment',

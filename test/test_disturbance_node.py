@@ -23,20 +23,20 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
 from quad_rl.config import episode_seed  # noqa: E402
-from quad_rl.disturbance_params import parse_ros_parameters  # noqa: E402
+from quad_rl.disturbances.params import parse_ros_parameters  # noqa: E402
 from quad_rl.disturbances import DisturbanceInput, build_disturbance  # noqa: E402
 from quad_rl.processes import node_processes  # noqa: E402
 from quad_rl.ros.graph import node_executable, params_args  # noqa: E402
 from quad_rl.ros.protocol import LOOP_QOS, parameter, stamp_ns, ticks_to_stamp  # noqa: E402
 from quad_rl.ros.nodes.disturbance import DisturbanceNode  # noqa: E402
 from quad_rl.ros.runtime import spin  # noqa: E402
-from quad_rl.physics import SimConfig  # noqa: E402
-from quad_rl.pid_control import PidConfig  # noqa: E402
+from quad_rl.sim.physics import SimConfig  # noqa: E402
+from quad_rl.control.pid_control import PidConfig  # noqa: E402
 
 PYB_HZ, CTRL_HZ = 240, 30
 TICKS = PYB_HZ // CTRL_HZ
 DT = 1.0 / CTRL_HZ
-# Printed on stderr by `import pybullet`, which every node imports with quad_rl.physics.
+# Printed on stderr by `import pybullet`, which every node imports with quad_rl.sim.physics.
 PYBULLET_BANNER = 'pybullet build time'
 
 

@@ -15,9 +15,9 @@ import scipy.signal
 import scipy.special
 
 from quad_rl.config import ConfigError, episode_seed, load_ros_yaml
-from quad_rl import disturbance_params as params_form
+from quad_rl.disturbances import params as params_form
 from quad_rl import disturbances as dist
-from quad_rl.disturbance_cli import main as cli_main
+from quad_rl.disturbances.cli import main as cli_main
 
 ROOT = Path(__file__).resolve().parents[1]
 DT = 1.0 / 30.0
@@ -628,10 +628,10 @@ def test_cli_bad_arguments_exit_2_one_line(argv, tmp_path, capsys):
 
 
 def test_cli_module_runs_and_core_is_ros_free(tmp_path):
-    code = ('import sys, quad_rl.disturbances, quad_rl.disturbance_cli; '
+    code = ('import sys, quad_rl.disturbances, quad_rl.disturbances.cli; '
             "sys.exit(1 if 'rclpy' in sys.modules else 0)")
     assert subprocess.run([sys.executable, '-c', code], cwd=ROOT).returncode == 0
     out = tmp_path / 'x.csv'
-    proc = subprocess.run([sys.executable, '-m', 'quad_rl.disturbance_cli', '--model', 'bad',
+    proc = subprocess.run([sys.executable, '-m', 'quad_rl.disturbances.cli', '--model', 'bad',
                            '--csv', str(out)], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.count('\n') == 1 and not out.exists()

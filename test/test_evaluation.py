@@ -1,12 +1,13 @@
-"""The evaluation metric (quad_rl.evaluation) on scripted pilots, against the env's own infos."""
+"""The evaluation metric (quad_rl.learning.evaluation) on scripted pilots, against the env's
+own infos."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from quad_rl.evaluation import fly_and_score
-from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.learning.evaluation import fly_and_score
+from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
 
 TAIL_STEPS = 150  # the last 5 s at 30 Hz
 

@@ -20,8 +20,8 @@ from quad_rl.experiments import runner
 from quad_rl.experiments.cli import main as experiment_main
 from quad_rl.experiments.plan import load_experiment, plan, select
 from quad_rl.experiments.results import contrasts, verdict, write_results
-from quad_rl.stats import holm, mean_ci, wilson
-from quad_rl.training import EpisodeLog, read_episode_log
+from quad_rl.analysis.stats import holm, mean_ci, wilson
+from quad_rl.learning.training import EpisodeLog, read_episode_log
 from waits import wait_for
 
 CONFIGS = sorted(p.stem for p in (Path(__file__).parent.parent / 'config' / 'experiments')
@@ -221,7 +221,7 @@ def test_a_study_runs_seed_by_seed_so_a_stopped_one_has_every_variant(
 def test_training_metrics_separate_short_episodes_from_time_spent_far(tmp_path):
     """Under a reward that pays for ending early, a run's episodes are short and near: the
     per-episode mean distance rewards that, the time-weighted one and the length do not."""
-    from quad_rl.training import EPISODE_COLUMNS, read_episode_log
+    from quad_rl.learning.training import EPISODE_COLUMNS, read_episode_log
     exp = load_experiment(_write(tmp_path, {
         **GOOD, 'budgets': {'reduced': {'steps': 100, 'seeds': 2, 'eval_episodes': 1}},
         'contrasts': [{'name': m, 'a': {'reward': 'env'}, 'b': {'reward': 'env'}, 'metric': m}

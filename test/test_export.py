@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from quad_rl.config import ConfigError, episode_seed
-from quad_rl.export import export_onnx, onnx_deviation, recorded_observations
-from quad_rl.physics import QuadrotorSim, SimConfig
-from quad_rl.train_config import TrainConfig
-from quad_rl.training import train
+from quad_rl.learning.export import export_onnx, onnx_deviation, recorded_observations
+from quad_rl.sim.physics import QuadrotorSim, SimConfig
+from quad_rl.learning.train_config import TrainConfig
+from quad_rl.learning.training import train
 
 HYPER = {'ppo': {'n_steps': 128, 'batch_size': 64},
          'sac': {'learning_starts': 100, 'batch_size': 32, 'buffer_size': 2000}}
@@ -58,8 +58,8 @@ def test_onnx_actions_are_sb3_actions_on_1000_recorded_observations(
 
 def test_the_onnx_pilot_flies_without_torch_or_sb3(ppo_run):
     onnx, _ = export_onnx(ppo_run, ppo_run / 'deploy' / 'hover.onnx')
-    code = ('import sys; from quad_rl.flight import fly; from quad_rl.physics import '
-            'QuadrotorSim, SimConfig; from quad_rl.pilot import OnnxPilot; '
+    code = ('import sys; from quad_rl.sim.flight import fly; from quad_rl.sim.physics import '
+            'QuadrotorSim, SimConfig; from quad_rl.control.pilot import OnnxPilot; '
             f'p = fly(QuadrotorSim(SimConfig()), OnnxPilot({str(onnx)!r}), 30, seed=1); '
             "print(p.shape, [m for m in ('torch', 'stable_baselines3') if m in sys.modules])")
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -78,8 +78,8 @@ def test_a_run_folder_without_a_policy_is_a_one_line_error(tmp_path):
 @pytest.mark.slow
 def test_the_controller_node_flies_the_onnx_policy_like_sb3_in_process(
         ros_env, ros_namespace, ppo_run, tmp_path):
-    from quad_rl.flight import fly
-    from quad_rl.pilot import PolicyPilot
+    from quad_rl.sim.flight import fly
+    from quad_rl.control.pilot import PolicyPilot
     from quad_rl.ros.graph import fly_over_topics
     onnx, _ = export_onnx(ppo_run)
     sim_params = {'initial_position_m': [0.0, 0.0, 1.0], 'initial_position_noise_m': 0.2}

@@ -24,8 +24,8 @@ from quad_rl.processes import NodeLost, node_processes
 from quad_rl.ros.graph import node_executable, params_args
 from quad_rl.ros.protocol import decode_state, state_of
 from process_tree import alive, cmdline, descendants, start_training
-from quad_rl.hover_env import HoverTask, HoverTaskConfig
-from quad_rl.physics import SimConfig
+from quad_rl.sim.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
 
 TASK = HoverTaskConfig(episode_s=2.0)
 DISTURBANCE = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.01] * 3}}
@@ -556,7 +556,7 @@ def test_a_rogue_flood_changes_nothing_and_each_node_complains_once_a_second(
     # 10 kHz of bad rotor_cmd and odom from another process in the graph's namespace: stale,
     # future, NaN, wrong names, 100 rotors, bytes that are no message. The NaN and oversized
     # commands carry the current state's stamp, so a simulator that kept them would step them.
-    from quad_rl.hover_env import HoverEnv
+    from quad_rl.sim.hover_env import HoverEnv
     from quad_rl.ros.lockstep_env import LockstepHoverEnv
     from test_lockstep_env import rollout
     disturbance = {'models': ['gaussian'], 'gaussian': {'sigma_n': [0.02] * 3}}

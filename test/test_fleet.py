@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-from quad_rl.physics import SimConfig
+from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NodeLost
-from quad_rl.reward import RewardConfig
+from quad_rl.control.reward import RewardConfig
 from quad_rl.ros.fleet_env import FleetLink, FleetVecEnv
 
 REWARD = RewardConfig(mode='frozen')
@@ -153,8 +153,8 @@ def test_ppo_over_two_fleets_of_two_learns_what_four_in_process_envs_learn(ros_e
     from stable_baselines3 import PPO
 
     from quad_rl.ros.lockstep_env import graph_vec_env
-    from quad_rl.train_config import TrainConfig
-    from quad_rl.training import train
+    from quad_rl.learning.train_config import TrainConfig
+    from quad_rl.learning.training import train
     runs = {}
     for graph, fleet in (('in-process', 0), ('composed', 2)):
         cfg = TrainConfig(graph=graph, fleet_size=fleet, n_envs=4, total_timesteps=1024,

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from quad_rl.evaluation import LAST_S
-from quad_rl.focus import (DISAGREE_Q, VARIANTS, load_trajectories, main, make_trajectories,
-                           measure, summarize)
-from quad_rl.hover_env import HoverTaskConfig
-from quad_rl.physics import SimConfig
+from quad_rl.learning.evaluation import LAST_S
+from quad_rl.control.focus import (DISAGREE_Q, VARIANTS, load_trajectories, main,
+                                   make_trajectories, measure, summarize)
+from quad_rl.sim.hover_env import HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
 
 
 @pytest.fixture(scope='module')
@@ -82,7 +82,7 @@ def test_bad_seed_is_one_line_and_writes_nothing(tmp_path, capsys):
 
 def test_the_csv_reads_back_with_its_labels(tmp_path, trajectories):
     import csv
-    from quad_rl.focus import write
+    from quad_rl.control.focus import write
     chosen = [v for v in VARIANTS if v[0] == 'frozen_focused']
     rows, shown = measure([0], {'drifting': trajectories['drifting']}, chosen, progress=False)
     write(rows, shown, tmp_path)

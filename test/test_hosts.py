@@ -174,8 +174,8 @@ def node_pids(hosts, i: int, name: str) -> list[int]:
 @pytest.mark.slow
 def test_ppo_over_node_sets_on_two_hosts_learns_what_it_learns_in_process(hosts, ros_env,
                                                                           tmp_path):
-    from quad_rl.train_config import load_train_config
-    from quad_rl.training import train
+    from quad_rl.learning.train_config import load_train_config
+    from quad_rl.learning.training import train
     config = recipe(tmp_path / 'recipe.yaml', steps=2048)
     hosts.without_multicast()  # the peers' addresses alone connect them
     servers = [serve(hosts, 0, ['/quad_0'], config, tmp_path, ros_env),
@@ -216,8 +216,8 @@ def twin_after_a_cut_short_episode() -> list:
     """What host_learner.py sees after the link comes back, from the in-process env: the
     same seed, actions and episode starts, the recipe's reward."""
     from host_learner import steps_until_done
-    from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-    from quad_rl.reward import RewardConfig
+    from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
+    from quad_rl.control.reward import RewardConfig
     reward = RewardConfig(mode='env', k_exponent=0.3)  # the recipe's
     twin = HoverEnv(HoverTaskConfig(episode_s=2.0), reward=reward)
     rng = np.random.default_rng(0)

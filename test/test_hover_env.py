@@ -8,9 +8,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from quad_rl.config import ConfigError
-from quad_rl.hover_env import HoverEnv, HoverTask, HoverTaskConfig
-from quad_rl.physics import SimConfig
-from quad_rl.reward import RewardConfig
+from quad_rl.sim.hover_env import HoverEnv, HoverTask, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
+from quad_rl.control.reward import RewardConfig
 
 
 def test_passes_the_gymnasium_env_checker_without_warnings():

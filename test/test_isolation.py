@@ -20,7 +20,7 @@ from quad_rl.paths import share_dir  # noqa: E402
 from quad_rl.experiments.jobs import RUN_DOMAINS  # noqa: E402
 from quad_rl.processes import (RANDOM_DOMAINS, DomainLease, apply_ros_environment,  # noqa: E402
                                node_processes, ros_environment)
-from quad_rl.hover_env import HoverTaskConfig  # noqa: E402
+from quad_rl.sim.hover_env import HoverTaskConfig  # noqa: E402
 from ros_domains import lease_domain  # noqa: E402
 
 ROS_VARIABLES = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'ROS_STATIC_PEERS',
@@ -217,7 +217,7 @@ def run_two_graphs(domains: dict[str, int], namespace: str, steps: int, log_dir:
 def crossings(domains: dict[str, int], namespace: str, steps: int, started, listings,
               rows) -> list[str]:
     """Each isolation check that fails, in a line: empty when the graphs never met."""
-    from quad_rl.hover_env import HoverEnv
+    from quad_rl.sim.hover_env import HoverEnv
     failed = []
     # Every node process started: localhost discovery and its graph's own domain.
     by_domain = sorted(env['ROS_DOMAIN_ID'] for env in started.values())

@@ -19,7 +19,7 @@ CORE = sorted(check_imports.core_modules(EDGES))
 
 def test_the_core_is_most_of_the_package_and_the_ros_side_is_one_folder():
     ros_side = [m for m in EDGES if m.startswith('quad_rl.ros')]
-    assert 'quad_rl.physics' in CORE and 'quad_rl.training' in CORE
+    assert 'quad_rl.sim.physics' in CORE and 'quad_rl.learning.training' in CORE
     assert 'quad_rl.ros.lockstep_env' in ros_side and 'quad_rl.ros.nodes.simulator' in ros_side
     assert not set(CORE) & set(ros_side)
 

@@ -9,9 +9,9 @@ import pytest
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-from quad_rl.physics import SimConfig
-from quad_rl.reward import RewardConfig
+from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
+from quad_rl.control.reward import RewardConfig
 from quad_rl.ros.lockstep_env import LockstepHoverEnv, LockstepVecEnv
 from waits import wait_for
 
@@ -212,7 +212,7 @@ def test_two_envs_make_one_clock_that_a_use_sim_time_node_sees_only_move_forward
 
     from quad_rl.ros.lockstep_env import graph_vec_env
     from quad_rl.ros.protocol import LOOP_QOS, stamp_ns
-    from quad_rl.train_config import TrainConfig
+    from quad_rl.learning.train_config import TrainConfig
 
     observer = Node('clock_observer', context=rclpy_context,
                     parameter_overrides=[Parameter('use_sim_time', value=True)])

@@ -13,12 +13,12 @@ from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
 
 from quad_rl.config import episode_seed, load_ros_yaml
-from quad_rl.flight import fly
+from quad_rl.sim.flight import fly
 from quad_rl.paths import share_dir
 from quad_rl.ros.graph import fly_over_topics, node_executable
 from quad_rl.ros.protocol import LOOP_QOS, parameter, rotor_message, stamp_ns
-from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
-from quad_rl.pid_control import CascadedPid, PidConfig
+from quad_rl.sim.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
+from quad_rl.control.pid_control import CascadedPid, PidConfig
 
 
 @pytest.mark.parametrize('name', ['simulator', 'controller', 'disturbance', 'reward',

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from quad_rl.config import ConfigError
-from quad_rl.physics import (RPM_TO_RAD_S, YAW_SIGNS, QuadrotorSim, SimConfig, drag_force_n,
-                             ground_effect_gain, hover_rpm_at, p, rotor_thrust_n)
+from quad_rl.sim.physics import (RPM_TO_RAD_S, YAW_SIGNS, QuadrotorSim, SimConfig, drag_force_n,
+                                 ground_effect_gain, hover_rpm_at, p, rotor_thrust_n)
 
 
 def make_sim(**overrides) -> QuadrotorSim:

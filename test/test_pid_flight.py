@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from quad_rl.flight import fly
-from quad_rl.physics import QuadrotorSim, SimConfig
-from quad_rl.pid_control import CascadedPid, PidConfig
+from quad_rl.sim.flight import fly
+from quad_rl.sim.physics import QuadrotorSim, SimConfig
+from quad_rl.control.pid_control import CascadedPid, PidConfig
 
 
 def test_pid_takes_off_to_the_target_and_holds_it():

@@ -14,9 +14,9 @@ import pytest
 from foxglove_client import FoxgloveClient
 from quad_rl.config import episode_seed, load_ros_yaml, split_params
 from quad_rl.paths import config_dir
-from quad_rl.pilot import OnnxPilot, read_sidecar
-from quad_rl.pretrained import POLICIES, POLICIES_DIR, model_card, policy_onnx
-from quad_rl.robustness import still_air_summary
+from quad_rl.control.pilot import OnnxPilot, read_sidecar
+from quad_rl.learning.pretrained import POLICIES, POLICIES_DIR, model_card, policy_onnx
+from quad_rl.learning.robustness import still_air_summary
 
 
 def quad_rl(*args: str, env: dict, timeout_s: float = 180.0) -> subprocess.CompletedProcess:
@@ -43,7 +43,7 @@ def test_the_robust_policy_observes_the_error_integral_and_the_hover_one_does_no
 
 
 def simulator_config():
-    from quad_rl.physics import SimConfig
+    from quad_rl.sim.physics import SimConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
     sim, _ = split_params(load_ros_yaml(config_dir() / 'simulator.yaml', 'simulator'),
                           (SimConfig, SimulatorNodeConfig), 'simulator')
@@ -52,8 +52,8 @@ def simulator_config():
 
 @pytest.mark.slow
 def test_fly_policy_flies_the_shipped_policy_over_the_graph_as_in_process(ros_env, tmp_path):
-    from quad_rl.flight import fly
-    from quad_rl.physics import QuadrotorSim
+    from quad_rl.sim.flight import fly
+    from quad_rl.sim.physics import QuadrotorSim
     out = tmp_path / 'fly'
     done = quad_rl('fly', '--policy', 'hover', '--episodes', '2', '--seed', '3', '--out',
                    str(out), env=ros_env)

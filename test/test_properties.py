@@ -22,18 +22,18 @@ from hypothesis import strategies as st
 
 from quad_rl.config import (ConfigError, dump_yaml, from_mapping, load_ros_yaml, merge,
                             split_params)
-from quad_rl.disturbance_params import parse_ros_parameters
+from quad_rl.disturbances.params import parse_ros_parameters
 from quad_rl.disturbances import MODELS, build_disturbance
 from quad_rl.experiments.plan import (Budget, Contrast, ExperimentConfig, Level,
                                       load_experiment, plan)
-from quad_rl.hover_env import HoverTaskConfig
+from quad_rl.sim.hover_env import HoverTaskConfig
 from quad_rl.paths import config_dir
-from quad_rl.physics import SimConfig
-from quad_rl.pid_control import PidConfig
-from quad_rl.reward import RewardConfig
+from quad_rl.sim.physics import SimConfig
+from quad_rl.control.pid_control import PidConfig
+from quad_rl.control.reward import RewardConfig
 from quad_rl.ros.nodes.controller import EpisodeConfig
 from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
-from quad_rl.train_config import ALGOS, TrainConfig, load_train_config
+from quad_rl.learning.train_config import ALGOS, TrainConfig, load_train_config
 
 # The module's own profile (not loaded globally, so other modules keep theirs): no deadline on
 # a shared 2-core machine, no example database in the working tree (regressions are
@@ -945,7 +945,7 @@ def report_of(bag: Path, out: Path):
     """``quad-rl report``'s function: its files, or the BagError; either way no partial
     file in ``out`` (each whole or absent), and on an error nothing at all."""
     from quad_rl.bags.topics import BagError
-    from quad_rl.report import write_report
+    from quad_rl.analysis.report import write_report
     try:
         result = write_report(bag, out, episode_figures=0)
     except BagError as exc:

@@ -15,8 +15,8 @@ from gymnasium.utils.env_checker import check_env
 
 import quad_rl  # noqa: F401  (registers quad_rl/Hover-v0)
 from quad_rl.config import ConfigError
-from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-from quad_rl.reward import RewardConfig
+from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
+from quad_rl.control.reward import RewardConfig
 
 OVERRIDES = {'task': {'action_scale': 0.15, 'action_history_steps': 0},
              'reward': {'mode': 'mean_pid'}}

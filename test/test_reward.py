@@ -1,4 +1,4 @@
-"""Unit tests of the ROS-free Multi-PID self-attention reward (quad_rl.reward)."""
+"""Unit tests of the ROS-free Multi-PID self-attention reward (quad_rl.control.reward)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from quad_rl.config import ConfigError, from_mapping, load_ros_yaml
-from quad_rl.attention import AttentionLearner, AttentionReward
-from quad_rl.reward import (MODES, NUM_EVALUATORS, Q_MAX, MultiPidReward,
-                            PidEvaluator, RewardConfig)
+from quad_rl.control.attention import AttentionLearner, AttentionReward
+from quad_rl.control.reward import (MODES, NUM_EVALUATORS, Q_MAX, MultiPidReward, PidEvaluator,
+                                    RewardConfig)
 
 TARGET = np.array([0.0, 0.0, 1.0])
 

@@ -24,12 +24,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed
-from quad_rl.flight import fly
+from quad_rl.sim.flight import fly
 from quad_rl.processes import node_processes
 from quad_rl.ros.graph import node_executable, params_args
-from quad_rl.physics import QuadrotorSim, SimConfig
-from quad_rl.pid_control import CascadedPid, PidConfig
-from quad_rl.reward import MODES, MultiPidReward, RewardConfig, RewardOutput
+from quad_rl.sim.physics import QuadrotorSim, SimConfig
+from quad_rl.control.pid_control import CascadedPid, PidConfig
+from quad_rl.control.reward import MODES, MultiPidReward, RewardConfig, RewardOutput
 from quad_rl.ros.nodes.reward import RewardNode
 from quad_rl.ros.protocol import (LATCHED_QOS, LOOP_QOS, REWARD_NAMES, parameter, reward_values,
                                   stamp_ns)

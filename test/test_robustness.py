@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from quad_rl.disturbances import build_disturbance
-from quad_rl.disturbance_params import parse_ros_parameters
-from quad_rl.evaluation import evaluate, in_process_env
-from quad_rl.flight import fly
-from quad_rl.physics import QuadrotorSim, SimConfig
-from quad_rl.pid_control import CascadedPid
-from quad_rl.robustness import CONDITIONS, FIRST_SEED, pid_flyer
-from quad_rl.train_config import TrainConfig, load_train_config
-from quad_rl.training import train
+from quad_rl.disturbances.params import parse_ros_parameters
+from quad_rl.learning.evaluation import evaluate, in_process_env
+from quad_rl.sim.flight import fly
+from quad_rl.sim.physics import QuadrotorSim, SimConfig
+from quad_rl.control.pid_control import CascadedPid
+from quad_rl.learning.robustness import CONDITIONS, FIRST_SEED, pid_flyer
+from quad_rl.learning.train_config import TrainConfig, load_train_config
+from quad_rl.learning.training import train
 
 
 def test_the_conditions_are_the_table_and_each_builds():

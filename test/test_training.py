@@ -19,13 +19,13 @@ import yaml
 
 from process_tree import alive, descendants, environ, script_name, start_training
 from waits import wait_for
-from quad_rl.evaluation import fly_and_score, in_process_env
+from quad_rl.learning.evaluation import fly_and_score, in_process_env
 from quad_rl.paths import share_dir
 from quad_rl.ros.graph import node_executable
 from quad_rl.ros.lockstep_env import graph_vec_env
-from quad_rl.train_config import TrainConfig, load_train_config
-import quad_rl.training
-from quad_rl.training import train
+from quad_rl.learning.train_config import TrainConfig, load_train_config
+import quad_rl.learning.training
+from quad_rl.learning.training import train
 
 SHORT = {'task': {'episode_s': 2.0}, 'eval_seeds': [10000, 10001],
          'checkpoint_every_steps': 256}
@@ -98,7 +98,7 @@ def killed_after(steps: int, factory=None):
             return self.venv.step_wait()
 
     def killed(cfg, log_dir):
-        venv = KilledAfter((factory or quad_rl.training.in_process_vec_env)(cfg, log_dir))
+        venv = KilledAfter((factory or quad_rl.learning.training.in_process_vec_env)(cfg, log_dir))
         venv.left = steps
         return venv
     return killed
@@ -107,7 +107,7 @@ def killed_after(steps: int, factory=None):
 def learned(run: Path, algo: str) -> dict:
     """What a run ends with: its final policy and optimizers, normalization, logs, evaluations
     (less the wall-clock columns)."""
-    from quad_rl.train_config import algorithm_class
+    from quad_rl.learning.train_config import algorithm_class
     model = algorithm_class(algo).load(str(run / 'final.zip'), device='cpu')
     params = model.get_parameters()
     with open(run / 'final_vecnormalize.pkl', 'rb') as f:
@@ -216,7 +216,7 @@ def test_a_run_with_init_from_starts_from_that_runs_policy_and_statistics(tmp_pa
     the other run's final policy, and its observation statistics go on from that run's; a run
     that does not fit is one line, exit 2, and no run folder."""
     from quad_rl.cli import main
-    from quad_rl.train_config import algorithm_class
+    from quad_rl.learning.train_config import algorithm_class
     recipe = dict(SHORT, graph='in-process', n_envs=1, eval_seeds=[10000],
                   hyperparameters={'n_steps': 64, 'batch_size': 64})
     first, second = tmp_path / 'first.yaml', tmp_path / 'second.yaml'
@@ -428,10 +428,10 @@ def _marked(mark: str) -> list[int]:
 def test_controller_node_flies_a_trained_policy_like_the_in_process_twin(ros_env, tmp_path,
                                                                          ros_namespace):
     from quad_rl.config import episode_seed
-    from quad_rl.flight import fly
+    from quad_rl.sim.flight import fly
     from quad_rl.ros.graph import fly_over_topics
-    from quad_rl.physics import QuadrotorSim, SimConfig
-    from quad_rl.pilot import PolicyPilot
+    from quad_rl.sim.physics import QuadrotorSim, SimConfig
+    from quad_rl.control.pilot import PolicyPilot
     cfg = config(graph='in-process', total_timesteps=512,
                  hyperparameters={'n_steps': 256, 'batch_size': 64})
     run = train(cfg, tmp_path, progress=False)
@@ -503,7 +503,7 @@ def test_evaluations_during_training_are_logged_and_stop_it_once_it_hovers(tmp_p
 
 def test_evaluations_and_episodes_reach_tensorboard_and_the_best_policy_is_kept(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-    from quad_rl.evaluation import evaluate
+    from quad_rl.learning.evaluation import evaluate
     # Rollouts of 96 steps: the evaluations at 256, 512, 768 fall inside them.
     cfg = config(graph='in-process', total_timesteps=768, eval_every_steps=256,
                  eval_seeds=[10000, 10001], reward={'mode': 'frozen'},
@@ -511,14 +511,14 @@ def test_evaluations_and_episodes_reach_tensorboard_and_the_best_policy_is_kept(
     run = train(cfg, tmp_path, progress=False)
     tb = EventAccumulator(str(next((run / 'tb').iterdir()))).Reload()
     scalars = {tag: [(e.step, e.value) for e in tb.Scalars(tag)] for tag in tb.Tags()['scalars']}
-    evals = quad_rl.training.read_episode_log(run / 'evals.csv')
+    evals = quad_rl.learning.training.read_episode_log(run / 'evals.csv')
     assert [s for s, _ in scalars['eval/mean_distance_last_5s_m']] == [256, 512, 768]
     assert np.allclose([v for _, v in scalars['eval/mean_distance_last_5s_m']],
                        evals['mean_distance_last_5s_m'], rtol=1e-5)
     assert np.allclose([v for _, v in scalars['eval/crash_rate']], evals['crashes'] / 2)
     assert np.allclose([v for _, v in scalars['eval/mean_rotor_rpm']], evals['mean_rotor_rpm'],
                        rtol=1e-5)
-    episodes = quad_rl.training.read_episode_log(run / 'episodes.csv')
+    episodes = quad_rl.learning.training.read_episode_log(run / 'episodes.csv')
     for column in ('length', 'final_distance_m'):
         values = [v for _, v in scalars[f'episode/{column}']]
         assert values and min(episodes[column]) - 1e-6 <= min(values)
@@ -548,12 +548,12 @@ def test_every_evaluation_during_training_flies_the_held_out_episodes_of_evaluat
     second evaluation of an unchanged policy flies what the first did, and what evaluate()
     flies, so evaluations compare policies, not gusts (and a resumed run's match its twin's)."""
     from stable_baselines3 import PPO
-    from quad_rl.evaluation import evaluate
+    from quad_rl.learning.evaluation import evaluate
     cfg = config(graph='in-process', eval_every_steps=64, eval_seeds=[10000, 10001],
                  disturbance={'models': ['gaussian'], 'gaussian': {'sigma_n': [0.05] * 3}})
     model = PPO('MlpPolicy', in_process_env(cfg), seed=0, device='cpu')
     model.save(str(tmp_path / 'policy.zip'))
-    evals = quad_rl.training.PeriodicEvaluation(cfg, tmp_path / 'evals.csv', 0)
+    evals = quad_rl.learning.training.PeriodicEvaluation(cfg, tmp_path / 'evals.csv', 0)
     first, second = (evals.run(model, None, steps, 0.0) for steps in (64, 128))
     again = evaluate(tmp_path / 'policy.zip', cfg, cfg.eval_seeds)
     distances = [[e['distance_m'] for e in r['episodes']] for r in (first, second, again)]

@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 import yaml
 
-from quad_rl import robustness
+from quad_rl.learning import robustness
 from quad_rl.config import ConfigError, FIRST_EVAL_SEED, merge
 from quad_rl.experiments import tuning
 from quad_rl.experiments.jobs import write_job
 from quad_rl.experiments.tune_cli import main as tune_main
 from quad_rl.paths import config_dir
-from quad_rl.train_config import TrainConfig, load_train_config
+from quad_rl.learning.train_config import TrainConfig, load_train_config
 
 # Two variants, the tiny budget of the studies (256 steps, one env, one evaluation episode)
 # and a space whose batches divide a one-env rollout.
@@ -296,7 +296,7 @@ def test_an_interrupted_trial_is_redone_with_its_parameters(searched):
 
 
 def test_the_objective_is_the_mean_distance_on_the_tuning_starts(searched):
-    from quad_rl.evaluation import evaluate
+    from quad_rl.learning.evaluation import evaluate
     out, search = searched['out'], searched['search']
     for variant in search.variants:
         for t in _complete_trials(out, variant):

@@ -23,12 +23,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from quad_rl.export import export_onnx, onnx_deviation, recorded_observations  # noqa: E402
 from quad_rl.files import write_atomically  # noqa: E402
-from quad_rl.pretrained import POLICIES, policy_onnx  # noqa: E402
-from quad_rl.robustness import (CONDITIONS, FIRST_SEED, fly_table, onnx_flyer,  # noqa: E402
-                                pid_flyer, still_air_summary)
-from quad_rl.train_config import load_train_config  # noqa: E402
+from quad_rl.learning.export import (export_onnx, onnx_deviation,  # noqa: E402
+                                     recorded_observations)
+from quad_rl.learning.pretrained import POLICIES, policy_onnx  # noqa: E402
+from quad_rl.learning.robustness import (CONDITIONS, FIRST_SEED, fly_table,  # noqa: E402
+                                         onnx_flyer, pid_flyer, still_air_summary)
+from quad_rl.learning.train_config import load_train_config  # noqa: E402
 
 
 # How each policy's runs are trained (in process: the graph trains the same, bit for bit).

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_rl.evaluation import SERIES
+from quad_rl.learning.evaluation import SERIES
 from quad_rl.experiments.plan import ExperimentConfig, Run
 from quad_rl.experiments.results import mean_ci, variants
 from quad_rl.files import write_atomically
@@ -111,7 +111,7 @@ def plot_evaluations(exp: ExperimentConfig, runs: list[Run], path: Path) -> None
     """Per condition: distance to target and mean rotor speed against time in the held-out
     episodes, mean and 95 % CI over seeds of each seed's episode mean. One condition: a row
     per figure_by level, the two side by side; several: a column per condition."""
-    from quad_rl.physics import SimConfig
+    from quad_rl.sim.physics import SimConfig
     dt = 1.0 / SimConfig().ctrl_freq_hz
     groups = _panel_groups(exp, runs)
     conditions = list(exp.evaluations)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from quad_rl.experiments.plan import Run
 from quad_rl.files import write_atomically
-from quad_rl.train_config import TrainConfig
+from quad_rl.learning.train_config import TrainConfig
 
 # ROS domain ids for the runs: the other range ROS documents as safe on Linux, so runs never
 # share a domain with the tests and tools that draw theirs from 1..101. Each run holds a

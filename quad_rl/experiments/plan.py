@@ -10,10 +10,10 @@ from pathlib import Path
 
 from quad_rl.config import (ConfigError, FIRST_EVAL_SEED, field, from_mapping, merge,
                             read_yaml_mapping, require)
-from quad_rl.disturbance_params import parse_ros_parameters
+from quad_rl.disturbances.params import parse_ros_parameters
 from quad_rl.disturbances import build_disturbance
 from quad_rl.paths import config_dir
-from quad_rl.train_config import TrainConfig
+from quad_rl.learning.train_config import TrainConfig
 
 MAX_SEEDS = 1000
 MAX_EVAL_EPISODES = 10000

@@ -12,7 +12,7 @@ import numpy as np
 
 from quad_rl.experiments.plan import ExperimentConfig, Run
 from quad_rl.files import write_atomically, write_csv
-from quad_rl.stats import holm, mean_ci, wilson
+from quad_rl.analysis.stats import holm, mean_ci, wilson
 
 
 # The family-wise error rate of a study's contrasts.
@@ -138,7 +138,7 @@ def _training_tail(log: np.ndarray, metric: str) -> float:
 
 def episode_logs(runs: list[Run]) -> dict[Path, np.ndarray]:
     """Each finished run's training episode log, by run folder."""
-    from quad_rl.training import read_episode_log
+    from quad_rl.learning.training import read_episode_log
     return {run.directory: read_episode_log(run.directory / 'episodes.csv')
             for run in runs if run.done()}
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from quad_rl.config import ConfigError, from_mapping
-from quad_rl.evaluation import SERIES
+from quad_rl.learning.evaluation import SERIES
 from quad_rl.experiments.figures import write_figures
 from quad_rl.experiments.jobs import (RUN_DOMAINS, Pool, as_mapping, start_job,
                                       take_run_domain, write_job)
@@ -25,17 +25,17 @@ from quad_rl.experiments.plan import (ExperimentConfig, Run, experiment_dir, in_
                                       plan, select)
 from quad_rl.experiments.results import episode_logs, write_results
 from quad_rl.files import write_atomically
-from quad_rl.train_config import TrainConfig
+from quad_rl.learning.train_config import TrainConfig
 
 
 # --- one run (a child process) -------------------------------------------------------------
 
 def run_job(run_dir: Path, vec_env_factory=None) -> int:
     """Train (or resume) one run, then evaluate it under each condition not yet evaluated;
-    ``vec_env_factory`` makes the training envs (see :func:`quad_rl.training.train`)."""
+    ``vec_env_factory`` makes the training envs (see :func:`quad_rl.learning.training.train`)."""
     from quad_rl.processes import apply_ros_environment
-    from quad_rl.evaluation import evaluate
-    from quad_rl.training import request_stop, train
+    from quad_rl.learning.evaluation import evaluate
+    from quad_rl.learning.training import request_stop, train
 
     spec = json.loads((run_dir / 'job.json').read_text())
     cfg = from_mapping(TrainConfig, spec['train'])

@@ -38,12 +38,12 @@ from quad_rl.config import (ConfigError, EVAL_SEEDS, field, first_line, from_map
                             read_yaml_mapping, require, require_int)
 from quad_rl.files import write_atomically, write_csv
 from quad_rl.paths import config_dir
-from quad_rl.train_config import TrainConfig
+from quad_rl.learning.train_config import TrainConfig
 
 # Starts that something reports on, which a search must never see: every study's evaluation
 # and evaluation during training (EVAL_SEEDS, in every shipped study and recipe),
-# and the robustness table's (quad_rl.robustness.FIRST_SEED, 20 by default).
-ROBUSTNESS_FIRST_SEED = 30000  # quad_rl.robustness.FIRST_SEED (checked by the tests)
+# and the robustness table's (quad_rl.learning.robustness.FIRST_SEED, 20 by default).
+ROBUSTNESS_FIRST_SEED = 30000  # quad_rl.learning.robustness.FIRST_SEED (checked by the tests)
 REPORTED_STARTS = {"the studies' evaluation starts": EVAL_SEEDS,
                    "the robustness table's starts": range(ROBUSTNESS_FIRST_SEED,
                                                           ROBUSTNESS_FIRST_SEED + 20)}

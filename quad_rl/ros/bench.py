@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
+from quad_rl.sim.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 
 
 def _rate(fn, steps: int) -> float:
@@ -27,8 +27,8 @@ def bench_core(steps: int) -> float:
 
 
 def bench_core_pid(steps: int) -> float:
-    from quad_rl.flight import fly
-    from quad_rl.pid_control import CascadedPid, PidConfig
+    from quad_rl.sim.flight import fly
+    from quad_rl.control.pid_control import CascadedPid, PidConfig
     sim = QuadrotorSim(SimConfig())
     pid = CascadedPid(PidConfig(), sim.cfg)
     return _rate(lambda n: fly(sim, pid, n, seed=0), steps)
@@ -49,7 +49,7 @@ def _hover_steps_rate(env, steps: int) -> float:
 
 
 def bench_env(steps: int) -> float:
-    from quad_rl.hover_env import HoverEnv, HoverTaskConfig
+    from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
     return _hover_steps_rate(HoverEnv(HoverTaskConfig(episode_s=1e6, start_radius_m=0.0)),
                              steps)
 
@@ -96,7 +96,7 @@ def run_benchmarks(steps: int = 3000) -> dict[str, float]:
 def bench_lockstep_env(steps: int, mode: str, peer_timeout_s: float = 10.0) -> float:
     """Env steps/s of the hover env over the graph (hover action, no resets); peer_timeout_s
     bounds the (untimed) wait for the graph's nodes to come up."""
-    from quad_rl.hover_env import HoverTaskConfig
+    from quad_rl.sim.hover_env import HoverTaskConfig
     from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.lockstep_env import LockstepHoverEnv
     apply_ros_environment()

@@ -21,10 +21,10 @@ from stable_baselines3.common.vec_env import VecEnv
 from rcl_interfaces.srv import SetParameters
 from std_msgs.msg import String
 
-from quad_rl.hover_env import HoverTask, HoverTaskConfig
-from quad_rl.physics import SimConfig
+from quad_rl.sim.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
-from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
+from quad_rl.control.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.nodes.fleet import FleetDisturbanceNode, FleetRewardNode, FleetSimulatorNode
 from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
 from quad_rl.ros.protocol import (FLEET_COMMAND, FLEET_DISTURBANCE_RESET, FLEET_EPISODE,
@@ -33,7 +33,7 @@ from quad_rl.ros.protocol import (FLEET_COMMAND, FLEET_DISTURBANCE_RESET, FLEET_
                                   LOOP_SUB_QOS, REWARD_NAMES, FleetLayout, call_in_order,
                                   fleet_namespace, fleet_reset_request, state_of)
 from quad_rl.ros.runtime import Complaints, wait_for_known_subscribers
-from quad_rl.train_config import TrainConfig
+from quad_rl.learning.train_config import TrainConfig
 
 FLEET_NODES = {'simulator': FleetSimulatorNode, 'reward': FleetRewardNode,
                'disturbance': FleetDisturbanceNode}

@@ -18,19 +18,19 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from std_msgs.msg import String
 
 from quad_rl.bags.topics import FLEET_TOPICS, episode_end_record
-from quad_rl.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
-from quad_rl.physics import SimConfig
+from quad_rl.sim.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
+from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
-from quad_rl.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
+from quad_rl.control.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
                                   LockstepClient, env_namespace, fleet_namespace, state_of)
 from quad_rl.ros.runtime import wait_for_known_subscribers
-from quad_rl.train_config import TrainConfig
+from quad_rl.learning.train_config import TrainConfig
 
 
 class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
-    """The hover task of :class:`quad_rl.hover_env.HoverEnv`, with the simulator and the
+    """The hover task of :class:`quad_rl.sim.hover_env.HoverEnv`, with the simulator and the
     reward node on the other side of real topics: in this process on one executor
     (``composed``), as the installed executables (``processes``), or already running
     (``external``, e.g. from a launch file), plus the disturbance node when ``disturbance``
@@ -343,7 +343,7 @@ def recorded_topics(cfg: TrainConfig) -> tuple[list[str], list[str] | None]:
 
 
 def graph_vec_env(cfg: TrainConfig, log_dir: Path | None = None):
-    """The training envs of a graph run (quad_rl.training.VecEnvFactory): with
+    """The training envs of a graph run (quad_rl.learning.training.VecEnvFactory): with
     ``cfg.fleet_size`` the fleets' VecEnv (quad_rl.ros.fleet_env), else ``cfg.n_envs``
     LockstepHoverEnvs, the i-th driving the simulator/reward(/disturbance) nodes of the i-th
     of env_namespaces(cfg), started per ``cfg.graph``; the first env's simulator is the

@@ -13,7 +13,7 @@ from rclpy.node import Node
 
 from quad_rl.config import (ConfigError, from_mapping, node_name_matches,
                             read_yaml_mapping)
-from quad_rl.disturbance_params import ROS_OWN_PARAMETERS
+from quad_rl.disturbances.params import ROS_OWN_PARAMETERS
 
 C = TypeVar('C')
 INT64 = 2**63 - 1

@@ -18,13 +18,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from quad_rl.disturbance_params import flatten_parameters
+from quad_rl.disturbances.params import flatten_parameters
 from quad_rl.hosts import configured_peers
-from quad_rl.hover_env import HoverTaskConfig
-from quad_rl.physics import SimConfig
+from quad_rl.sim.hover_env import HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NodeLost, node_processes, ros_environment, start_node_process
 from quad_rl.ros.graph import node_executable, params_args
-from quad_rl.reward import RewardConfig
+from quad_rl.control.reward import RewardConfig
 from quad_rl.ros.nodes.disturbance import DisturbanceNode
 from quad_rl.ros.nodes.reward import RewardNode
 from quad_rl.ros.nodes.simulator import SimulatorNode

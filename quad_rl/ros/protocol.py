@@ -22,8 +22,8 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from quad_rl.config import ConfigError
-from quad_rl.physics import QuadState
-from quad_rl.reward import NUM_EVALUATORS, RewardOutput
+from quad_rl.sim.physics import QuadState
+from quad_rl.control.reward import NUM_EVALUATORS, RewardOutput
 from quad_rl import cdr
 from quad_rl.ros.runtime import Complaints, wall_timer
 

@@ -18,8 +18,8 @@ from quad_rl.paths import config_dir
 from quad_rl.processes import apply_ros_environment
 from quad_rl.ros.bench import interleaved_medians
 from quad_rl.ros.lockstep_env import graph_vec_env
-from quad_rl.train_config import TrainConfig, load_train_config
-from quad_rl.training import in_process_env, in_process_vec_env, train
+from quad_rl.learning.train_config import TrainConfig, load_train_config
+from quad_rl.learning.training import in_process_env, in_process_vec_env, train
 
 # (label, graph or 'subprocess' for in-process envs in SubprocVecEnv worker processes, envs,
 # vehicles per fleet: 0 for one node set per env)

@@ -10,9 +10,9 @@ import time
 from rclpy.task import Future
 
 from quad_rl.config import field, require
-from quad_rl.physics import SimConfig
-from quad_rl.pid_control import CascadedPid, PidConfig
-from quad_rl.pilot import OnnxPilot, PolicyPilot
+from quad_rl.sim.physics import SimConfig
+from quad_rl.control.pid_control import CascadedPid, PidConfig
+from quad_rl.control.pilot import OnnxPilot, PolicyPilot
 from quad_rl.ros.params import (ConfigNode, declare_config, reject_unknown_parameters,
                                 runtime_parameters)
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,

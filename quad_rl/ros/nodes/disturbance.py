@@ -14,16 +14,15 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 
 from quad_rl.config import ConfigError, doc_of, episode_seed, from_mapping
-from quad_rl.disturbance_params import (NODE_NAME, DisturbanceConfig, default_ros_parameters,
-                                        flatten_parameters, parse_ros_parameters)
+from quad_rl.disturbances.params import (NODE_NAME, DisturbanceConfig, default_ros_parameters,
+                                         flatten_parameters, parse_ros_parameters)
 from quad_rl.disturbances import MODELS, ComposedDisturbance, DisturbanceInput, build_disturbance
-from quad_rl.physics import SimConfig
+from quad_rl.sim.physics import SimConfig
 from quad_rl.cdr import header_frame_id
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE_FIELDS, LOOP_QOS, LOOP_SUB_QOS, ODOM,
                                   WIND, WRENCH, answer_reset, ns_to_stamp, parameter_value,
                                   parse_reset, screen_state, state_of)
-from quad_rl.ros.runtime import (Complaints, run_node, wait_for_known_subscribers,
-                                 wall_timer)
+from quad_rl.ros.runtime import Complaints, run_node, wait_for_known_subscribers, wall_timer
 
 # The control period the models step by comes from the simulator's rates, declared under the
 # simulator's names so one parameter file can serve both nodes.

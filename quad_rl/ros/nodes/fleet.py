@@ -36,8 +36,8 @@ from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
 from quad_rl.disturbances import DisturbanceInput
-from quad_rl.physics import QuadrotorSim, SimConfig
-from quad_rl.reward import MultiPidReward, RewardConfig
+from quad_rl.sim.physics import QuadrotorSim, SimConfig
+from quad_rl.control.reward import MultiPidReward, RewardConfig
 from quad_rl.cdr import header_frame_id
 from quad_rl.ros.nodes.disturbance import DisturbanceNode, build_from_parameters
 from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters

@@ -1,5 +1,5 @@
 """reward node: the training reward of every state on ``odom``, made by
-:class:`quad_rl.reward.MultiPidReward` in the mode that the one ``mode`` parameter selects.
+:class:`quad_rl.control.reward.MultiPidReward` in the mode that the one ``mode`` parameter selects.
 
 Interface (the contract users, the learner and the recorder rely on):
 
@@ -49,7 +49,7 @@ from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, field, first_line, require
 from quad_rl.files import write_atomically
-from quad_rl.reward import MultiPidReward, RewardConfig
+from quad_rl.control.reward import MultiPidReward, RewardConfig
 from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (EPISODE_FIELDS, LATCHED_QOS, LOOP_QOS, LOOP_SUB_QOS, ODOM,
                                   REWARD, REWARD_DESCRIPTION, REWARD_RESET, answer_reset,

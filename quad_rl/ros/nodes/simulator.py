@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from quad_rl.config import ConfigError, episode_seed, field, require
-from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
+from quad_rl.sim.physics import RPM_TO_RAD_S, QuadrotorSim, SimConfig
 from quad_rl.ros.params import (ConfigNode, declare_config, reject_unknown_parameters,
                                 runtime_parameters)
 from quad_rl import cdr

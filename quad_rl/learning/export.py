@@ -1,5 +1,5 @@
 """Deployment without SB3: a run's final policy as ONNX (``quad-rl export``), the observation
-clip and normalization folded in, so onnxruntime alone flies it (quad_rl.pilot.OnnxPilot),
+clip and normalization folded in, so onnxruntime alone flies it (quad_rl.control.pilot.OnnxPilot),
 and a JSON sidecar with what a user of the file needs: the observation layout, the action's
 meaning (rotor speeds from hover rpm and the action scale), the control rate, the task."""
 
@@ -16,9 +16,9 @@ import numpy as np
 
 from quad_rl.config import ConfigError
 from quad_rl.files import write_atomically
-from quad_rl.hover_env import HoverTask
-from quad_rl.physics import RPM_TO_RAD_S
-from quad_rl.train_config import algorithm_class, load_train_config
+from quad_rl.sim.hover_env import HoverTask
+from quad_rl.sim.physics import RPM_TO_RAD_S
+from quad_rl.learning.train_config import algorithm_class, load_train_config
 
 FORMATS = ('onnx',)
 INPUT, OUTPUT = 'observation', 'action'
@@ -127,8 +127,8 @@ def export_onnx(run_dir: Path, out: Path | None = None) -> tuple[Path, Path]:
 def recorded_observations(run_dir: Path, count: int = 1000) -> np.ndarray:
     """``count`` observations of the run's SB3 policy flying in process from the starts of
     seeds from its first held-out one on (as many episodes as it takes), (count, size)."""
-    from quad_rl.evaluation import in_process_env
-    from quad_rl.pilot import PolicyPilot
+    from quad_rl.learning.evaluation import in_process_env
+    from quad_rl.control.pilot import PolicyPilot
     pilot = PolicyPilot(run_dir)
     env = in_process_env(pilot.cfg)
     seeds = itertools.count(pilot.cfg.eval_seeds[0])
@@ -149,7 +149,7 @@ def recorded_observations(run_dir: Path, count: int = 1000) -> np.ndarray:
 def onnx_deviation(run_dir: Path, onnx_path: Path, observations: np.ndarray) -> float:
     """The largest |ONNX action - SB3 deterministic action| over ``observations``."""
     import onnxruntime
-    from quad_rl.pilot import PolicyPilot
+    from quad_rl.control.pilot import PolicyPilot
     ours = PolicyPilot(run_dir).act(observations)
     theirs = onnxruntime.InferenceSession(str(onnx_path)).run(
         None, {INPUT: observations.astype(np.float32)})[0]

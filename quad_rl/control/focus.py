@@ -13,8 +13,8 @@ import numpy as np
 
 from quad_rl.config import ConfigError, require
 from quad_rl.files import write_atomically, write_csv
-from quad_rl.reward import (DISAGREE_Q, NUM_EVALUATORS, MultiPidReward, RewardConfig,
-                            weight_focus)
+from quad_rl.control.reward import (DISAGREE_Q, NUM_EVALUATORS, MultiPidReward, RewardConfig,
+                                    weight_focus)
 
 TRAJECTORIES_FILE = 'assets/focus_trajectories.npz'
 # Seeds of the flown trajectories' starts and disturbances: used by nothing else.
@@ -40,9 +40,9 @@ def make_trajectories() -> dict[str, np.ndarray]:
     hovering (from 4 cm off), recovering (from 0.37 m off), and under moderate Dryden
     turbulence with its gust (from 0.14 m off), each flown in process; and a drift away from
     the target at 0.08 m/s with 1 mm of noise per step (kinematic, no controller)."""
-    from quad_rl.hover_env import HoverEnv, HoverTaskConfig
-    from quad_rl.pid_control import CascadedPid, PidConfig
-    from quad_rl.robustness import CONDITIONS, rotor_speed_task
+    from quad_rl.sim.hover_env import HoverEnv, HoverTaskConfig
+    from quad_rl.control.pid_control import CascadedPid, PidConfig
+    from quad_rl.learning.robustness import CONDITIONS, rotor_speed_task
     task = HoverTaskConfig()
     dryden = dict(CONDITIONS)['dryden_moderate_gust']
     flown = {}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from quad_rl.physics import QuadrotorSim, QuadState
+from quad_rl.sim.physics import QuadrotorSim, QuadState
 
 
 def fly(sim: QuadrotorSim, controller, steps: int, seed: int | None = None,

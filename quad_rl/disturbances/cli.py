@@ -14,7 +14,7 @@ import numpy as np
 
 from quad_rl.config import (ConfigError, episode_seed, load_ros_yaml, require,
                             require_positive)
-from quad_rl.disturbance_params import NODE_NAME, parse_ros_parameters
+from quad_rl.disturbances.params import NODE_NAME, parse_ros_parameters
 from quad_rl.disturbances import (DEFAULT_DT_S, MODEL_NAMES, ComposedDisturbance, DisturbanceInput,
                                   build_disturbance)
 
@@ -211,4 +211,4 @@ def main(argv: Sequence[str] | None = None, prog: str = 'quad-rl disturbances') 
 
 
 if __name__ == '__main__':
-    sys.exit(main(prog='python -m quad_rl.disturbance_cli'))
+    sys.exit(main(prog='python -m quad_rl.disturbances.cli'))

@@ -364,7 +364,8 @@ class AttentionReward(nn.Module):
 
 
 class AttentionLearner:
-    """Learned mode's online objective (``quad_rl.reward.LEARNED_OBJECTIVE`` says it in words).
+    """Learned mode's online objective (``quad_rl.control.reward.LEARNED_OBJECTIVE`` says it
+    in words).
 
     Targets come from the environment reward only, never from the policy's TD loss (which
     would let the reward chase the critic and collapse). The target of step t is known H steps
@@ -373,8 +374,8 @@ class AttentionLearner:
 
     Args:
         module: The attention it trains (in place).
-        cfg: A ``quad_rl.reward.RewardConfig``: its ``learning_rate``, ``learned_*`` fields and
-            ``seed`` (of the minibatch draws).
+        cfg: A ``quad_rl.control.reward.RewardConfig``: its ``learning_rate``, ``learned_*``
+            fields and ``seed`` (of the minibatch draws).
     """
 
     def __init__(self, module: AttentionReward, cfg) -> None:

@@ -1,6 +1,7 @@
 """Multi-PID self-attention reward (paper Eqs. 17-23, Algorithm 4) and its ablations, ROS-free;
 every reward, Q value and env_reward it emits lies in [q_min, Q_MAX] = [q_min, 2]. The
-attention itself (torch) is in quad_rl.attention, imported only by the modes that use it."""
+attention itself (torch) is in quad_rl.control.attention, imported only by the modes that use
+it."""
 
 from __future__ import annotations
 
@@ -263,7 +264,7 @@ class MultiPidReward:
         if c.mode in ATTENTION_MODES:
             # torch is imported here, not at the top: the modes without attention (and every
             # process that only needs the reward's schema or config) start without it.
-            from quad_rl.attention import AttentionLearner, AttentionReward
+            from quad_rl.control.attention import AttentionLearner, AttentionReward
             self.attention = AttentionReward(
                 NUM_EVALUATORS, c.embed_dim, c.heads, c.seed, c.consensus_init,
                 extra_features=3 if c.attention_tokens == 'pid_terms' else 0,

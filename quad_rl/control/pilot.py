@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from quad_rl.config import ConfigError, from_mapping
-from quad_rl.hover_env import HoverTask, HoverTaskConfig
-from quad_rl.physics import SimConfig
-from quad_rl.train_config import algorithm_class, load_train_config
+from quad_rl.sim.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
+from quad_rl.learning.train_config import algorithm_class, load_train_config
 
 
 class TaskPilot:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from quad_rl.config import require
 
-POLICIES_DIR = Path(__file__).resolve().parent / 'assets' / 'policies'
+POLICIES_DIR = Path(__file__).resolve().parents[1] / 'assets' / 'policies'
 # Name -> what it is (--help and the model cards say the same).
 POLICIES = {
     'hover': 'PPO, the shipped hover recipe (config/train_hover.yaml)',

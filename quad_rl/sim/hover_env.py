@@ -12,10 +12,10 @@ import numpy as np
 
 from quad_rl.config import (episode_seed, field, require, require_non_negative, require_positive,
                             require_vector)
-from quad_rl.disturbance_params import parse_ros_parameters
+from quad_rl.disturbances.params import parse_ros_parameters
 from quad_rl.disturbances import DisturbanceInput, build_disturbance
-from quad_rl.physics import RPM_TO_RAD_S, QuadrotorSim, QuadState, SimConfig
-from quad_rl.reward import ATTENTION_MODES, MultiPidReward, RewardConfig
+from quad_rl.sim.physics import RPM_TO_RAD_S, QuadrotorSim, QuadState, SimConfig
+from quad_rl.control.reward import ATTENTION_MODES, MultiPidReward, RewardConfig
 
 
 @dataclasses.dataclass

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from quad_rl.config import field, require_non_negative, require_positive, require_vector
-from quad_rl.physics import RPM_TO_RAD_S, QuadState, SimConfig
+from quad_rl.sim.physics import RPM_TO_RAD_S, QuadState, SimConfig
 
 # Maps (collective pwm, roll, pitch, yaw torque commands) to the four rotors, CF2X order.
 MIXER = np.array([[-0.5, -0.5, -1.0], [-0.5, 0.5, 1.0], [0.5, 0.5, -1.0], [0.5, -0.5, 1.0]])

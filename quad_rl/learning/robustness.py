@@ -16,12 +16,12 @@ import numpy as np
 
 from quad_rl.config import ConfigError, require
 from quad_rl.files import write_atomically, write_csv
-from quad_rl.pretrained import POLICIES as PRETRAINED, policy_onnx
-from quad_rl.stats import wilson
+from quad_rl.learning.pretrained import POLICIES as PRETRAINED, policy_onnx
+from quad_rl.analysis.stats import wilson
 
 if TYPE_CHECKING:  # the simulator and the learners are imported by what flies, not --help
-    from quad_rl.hover_env import HoverEnv
-    from quad_rl.train_config import TrainConfig
+    from quad_rl.sim.hover_env import HoverEnv
+    from quad_rl.learning.train_config import TrainConfig
 
 # Start seeds of the table: disjoint from the training envs' seeds (seed + env index, under
 # 1000 in every shipped recipe and study), from the evaluation seeds (config.EVAL_SEEDS,
@@ -68,7 +68,7 @@ CONDITIONS = _conditions()
 def rotor_speed_task(task):
     """``task`` (a HoverTask) as one whose action is the four rotor speeds in rad/s, as the
     PID computes them: no scaling, so the simulator gets exactly the PID's command."""
-    from quad_rl.hover_env import HoverTask
+    from quad_rl.sim.hover_env import HoverTask
 
     class RotorSpeedTask(HoverTask):
         def rotor_speeds_rad_s(self, action) -> np.ndarray:
@@ -90,7 +90,7 @@ class Flyer:
 def flown_config(cfg: TrainConfig, disturbance: dict) -> TrainConfig:
     """``cfg`` as the table flies it: under ``disturbance``, on the nominal vehicle (a
     recipe's domain randomization is part of its training, not of the test)."""
-    from quad_rl.physics import RANDOMIZATIONS
+    from quad_rl.sim.physics import RANDOMIZATIONS
     return dataclasses.replace(cfg, disturbance=disturbance, sim={
         k: v for k, v in cfg.sim.items() if k not in RANDOMIZATIONS})
 
@@ -98,8 +98,8 @@ def flown_config(cfg: TrainConfig, disturbance: dict) -> TrainConfig:
 def policy_flyer(run_dir: Path, label: str | None = None) -> Flyer:
     """The run's final policy in its own env (PolicyPilot: deterministic, its VecNormalize
     statistics applied); named ``label`` (default: the run folder's name)."""
-    from quad_rl.evaluation import in_process_env
-    from quad_rl.pilot import PolicyPilot
+    from quad_rl.learning.evaluation import in_process_env
+    from quad_rl.control.pilot import PolicyPilot
     require((run_dir / 'final.zip').is_file(), 'run', str(run_dir),
             'a training run folder with final.zip')
     pilot = PolicyPilot(run_dir)
@@ -112,9 +112,9 @@ def onnx_flyer(onnx_path: Path, label: str | None = None) -> tuple[Flyer, TrainC
     """A policy.onnx of ``quad-rl export`` (OnnxPilot, onnxruntime alone) in the env of its
     sidecar's task and simulator, and that env's training config (to fly the PID on);
     named ``label`` (default: the file's stem)."""
-    from quad_rl.evaluation import in_process_env
-    from quad_rl.pilot import OnnxPilot
-    from quad_rl.train_config import TrainConfig
+    from quad_rl.learning.evaluation import in_process_env
+    from quad_rl.control.pilot import OnnxPilot
+    from quad_rl.learning.train_config import TrainConfig
     pilot = OnnxPilot(onnx_path)
     cfg = TrainConfig(task=pilot.meta['task'], sim=pilot.meta['sim'])
     cfg.validate()
@@ -126,8 +126,8 @@ def onnx_flyer(onnx_path: Path, label: str | None = None) -> tuple[Flyer, TrainC
 def still_air_summary(onnx: Path) -> str:
     """A pretrained policy's model-card line: the ONNX policy flown in process from the 20
     evaluation starts, in still air on the nominal vehicle (what its recipe evaluates on)."""
-    from quad_rl.evaluation import fly_and_score, in_process_env
-    from quad_rl.train_config import TrainConfig
+    from quad_rl.learning.evaluation import fly_and_score, in_process_env
+    from quad_rl.learning.train_config import TrainConfig
     flyer, cfg = onnx_flyer(onnx)
     env = in_process_env(flown_config(cfg, {}))
     seeds = TrainConfig().eval_seeds
@@ -146,8 +146,8 @@ def pid_flyer(cfg: TrainConfig) -> Flyer:
     """The cascaded PID on ``cfg``'s task and simulator: the same starts, physics,
     disturbances and episode ends as a policy of that config, its rotor speeds commanded as
     they are (rotor_speed_task)."""
-    from quad_rl.evaluation import in_process_env
-    from quad_rl.pid_control import CascadedPid, PidConfig
+    from quad_rl.learning.evaluation import in_process_env
+    from quad_rl.control.pid_control import CascadedPid, PidConfig
     task, sim, _ = cfg.configs()
     pid = CascadedPid(PidConfig(target_position_m=list(task.target_position_m)), sim)
 
@@ -162,7 +162,7 @@ def pid_flyer(cfg: TrainConfig) -> Flyer:
 def fly_table(flyers: list[Flyer], seeds, progress: bool = True) -> list[dict]:
     """One row per flyer and condition (the cell's statistics)."""
     from tqdm import tqdm
-    from quad_rl.evaluation import fly_and_score
+    from quad_rl.learning.evaluation import fly_and_score
     rows = []
     bar = tqdm(total=len(flyers) * len(CONDITIONS), unit='cell', disable=not progress)
     try:
@@ -271,7 +271,7 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default='runs/robustness', help='output folder (default: '
                         'runs/robustness)')
     args = parser.parse_args(argv)
-    from quad_rl.train_config import TrainConfig, load_train_config
+    from quad_rl.learning.train_config import TrainConfig, load_train_config
     try:
         require(args.runs or args.pid, 'runs', args.runs, 'at least one run folder or --pid')
         require(args.seeds > 0, 'seeds', args.seeds, 'an integer > 0')

@@ -10,10 +10,10 @@ from typing import Any
 
 from quad_rl.config import (ConfigError, EVAL_SEEDS, field, from_mapping, merge, read_yaml_mapping,
                             require, require_int)
-from quad_rl.hover_env import HoverTask, HoverTaskConfig
-from quad_rl.physics import SimConfig
+from quad_rl.sim.hover_env import HoverTask, HoverTaskConfig
+from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES
-from quad_rl.reward import RewardConfig
+from quad_rl.control.reward import RewardConfig
 
 ALGOS = ('ppo', 'sac', 'a2c')
 GRAPHS = ('in-process', 'composed', 'processes', 'external')
@@ -130,7 +130,7 @@ class TrainConfig:
         # Checked here, not when the run starts: a bad value must not leave a run folder.
         if self.disturbance:
             from quad_rl.disturbances import build_disturbance
-            from quad_rl.disturbance_params import parse_ros_parameters
+            from quad_rl.disturbances.params import parse_ros_parameters
             try:
                 build_disturbance(parse_ros_parameters(self.disturbance)[1], sim.ctrl_dt_s)
             except ConfigError as exc:

@@ -9,9 +9,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from quad_rl.hover_env import HoverEnv
+from quad_rl.sim.hover_env import HoverEnv
 from quad_rl.files import write_atomically
-from quad_rl.train_config import algorithm_class, TrainConfig
+from quad_rl.learning.train_config import algorithm_class, TrainConfig
 
 # Per-step series of an evaluated episode (left out of eval.json).
 SERIES = ('distance_m', 'rotor_rpm')

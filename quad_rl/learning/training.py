@@ -21,13 +21,13 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from quad_rl.config import ConfigError, dump_yaml, first_line
-from quad_rl.evaluation import (SERIES, deterministic_act, evaluate, fly_and_score,
-                                in_process_env, plot_evaluation)
+from quad_rl.learning.evaluation import (SERIES, deterministic_act, evaluate, fly_and_score,
+                                         in_process_env, plot_evaluation)
 from quad_rl.files import write_atomically, write_together
-from quad_rl.plots import plot_evaluations
+from quad_rl.analysis.plots import plot_evaluations
 from quad_rl.processes import NodeLost
-from quad_rl.reward import weight_focus
-from quad_rl.train_config import TrainConfig, algorithm_class, warm_start_source
+from quad_rl.control.reward import weight_focus
+from quad_rl.learning.train_config import TrainConfig, algorithm_class, warm_start_source
 
 # Set by request_stop (a SIGTERM handler); training stops at its next step as on Ctrl-C.
 STOP = threading.Event()
@@ -71,7 +71,7 @@ def save_atomically(model, vecnorm, directory: Path, name: str) -> Path:
 class Envs:
     """A run's VecEnv stack, VecNormalize(VecMonitor(the factory's envs)), and what a checkpoint
     needs beyond the model to continue exactly where it was: each env's episode in flight (a
-    record it replays, ``quad_rl.hover_env.ReplayableEpisodes``), the monitor's and the
+    record it replays, ``quad_rl.sim.hover_env.ReplayableEpisodes``), the monitor's and the
     normalization's running sums, and the Python, NumPy and torch generators."""
 
     def __init__(self, base, monitor, vecnorm):

@@ -1,0 +1,3 @@
+"""Learning, ROS-free: the training config (train_config), the SB3 loop (training), evaluation
+on held-out starts (evaluation), ONNX export (export), the shipped policies (pretrained) and
+the robustness table (robustness)."""
