@@ -73,8 +73,9 @@
     - {budget: 'earlier, 50 k', study: earlier_50k, verdict: 'mixed (spread narrower than three of five; mean not shown)'}
     - {budget: '100 k (no declared contrast)', study: fig4_single_pid_paper, verdict: 'not shown (interval ± 13 mm: narrower than one of five, wider than four)'}
     - {budget: '250 k (no declared contrast)', study: fig4_single_pid_converged, verdict: 'mixed (interval ± 6 mm: narrower than two of five, wider than three)'}
-- claim: attention "never did worse than the original or a single evaluator"
-  short: "attention \"never did worse than the original or a single evaluator\""
+- claim: attention no worse than D or any single evaluator (our reading of §6.1, not the paper's
+    words; it says the attention "reduces the determinative impact of a single PID controller")
+  short: attention no worse than D or any single evaluator (§6.1, as read here)
   rows:
     - {budget: 'earlier, 50 k', study: earlier_50k, verdict: '**contradicted** (Fig. 4: PID 2, PID 3; Fig. 13 crash rates)'}
     - {budget: 100 k, study: fig4_single_pid_paper, verdict: 'not contradicted (Fig. 4: no evaluator shown closer, Holm p ≥ 0.23)'}
