@@ -81,3 +81,14 @@ def test_a_row_filter_keeps_the_header_and_only_the_rows_it_matches():
     assert names == ['ppo_sine', 'ppo_square', 'ppo_random_step', 'ppo_gaussian']
     everything = results_doc.study_table('fig7_12_disturbances_converged.md', 'contrasts', None)
     assert len(everything) == 2 + 12
+
+
+def test_the_summary_names_each_claim_once_per_verdict_linked_to_its_first_row():
+    claims = [{'short': 'A', 'rows': [{'study': 's1', 'verdict': 'holds'},
+                                      {'study': 's2', 'verdict': 'holds (x)'},
+                                      {'study': 's3', 'verdict': 'not shown'}]},
+              {'short': 'B', 'rows': [{'study': 's4', 'verdict': '**contradicted** (y)'}]}]
+    assert results_doc.summary_lines(claims) == [
+        '- **Holds**: [A](results/s1.md) (2 rows).',
+        '- **Contradicted**: [B](results/s4.md).',
+        '- Not shown: [A](results/s3.md).']

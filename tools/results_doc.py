@@ -98,38 +98,22 @@ def row_verdict(row: dict) -> str:
     return next((v for v in SUMMARY if words.startswith(v)), 'mixed')
 
 
-def _budget(row: dict) -> str:
-    """A row's budget as a link text: without the seed counts and the no-contrast note."""
-    budget = re.sub(r', (10 seeds|9 seeds a side)', '', row['budget'])
-    return budget.replace(' (no declared contrast)', '')
-
-
 def _linked(text: str, row: dict) -> str:
     return f'[{text}](results/{row["study"]}.md)' if 'study' in row else text
 
 
 def summary_lines(claims: list[dict]) -> list[str]:
-    """One bullet per verdict that some row has: the claims with such rows, each with those
-    rows' budgets linked to their study's file (more than three rows of one study are counted
-    instead: "100 k (5 rows)")."""
+    """One bullet per verdict that some row has, naming each claim with such rows once, linked
+    to the study file of the first of them, with their count where there are several (the
+    budgets and settings are the claims table's rows, below the summary)."""
     lines = []
     for verdict, label in SUMMARY.items():
         items = []
         for claim in claims:
             rows = [r for r in claim['rows'] if row_verdict(r) == verdict]
-            if not rows:
-                continue
-            by_study = {}
-            for row in rows:
-                by_study.setdefault(row.get('study'), []).append(row)
-            links = []
-            for study_rows in by_study.values():
-                if len(study_rows) > 3:
-                    first = study_rows[0]['budget'].split(',')[0]
-                    links.append(_linked(f'{first} ({len(study_rows)} rows)', study_rows[0]))
-                else:
-                    links.extend(_linked(_budget(r), r) for r in study_rows)
-            items.append(f'{claim["short"]} at {", ".join(links)}')
+            if rows:
+                count = f' ({len(rows)} rows)' if len(rows) > 1 else ''
+                items.append(_linked(claim['short'], rows[0]) + count)
         if items:
             lines.append(f'- {label}: ' + '; '.join(items) + '.')
     return lines
