@@ -81,6 +81,41 @@ def test_with_disturbances_the_graph_env_still_matches(ros_env, ros_namespace, m
     assert_same(rows, twin)
 
 
+class MissTheNextStart(dict):
+    """The env's rewards by stamp, losing the reward of the first state after it is armed: what
+    a reward node that has not yet matched a (re)joined simulator does to an episode's start."""
+
+    armed = False
+
+    def setdefault(self, stamp, reward):
+        if self.armed:
+            self.armed = False
+            return reward
+        return super().setdefault(stamp, reward)
+
+
+@pytest.mark.slow
+def test_a_start_whose_reward_was_missed_is_reset_again_to_the_same_start(
+        ros_env, ros_namespace, tmp_path):
+    # Found on a loaded machine: a restarted simulator's first state reached the learner, not
+    # the reward node (whose side of discovery was not done), and the run stopped with a
+    # TimeoutError although every peer answered. The reset is made again, and the episode is
+    # the in-process one still.
+    seeds = [21, 22]
+    twin = rollout(HoverEnv(TASK, reward=REWARD), seeds)
+    env = LockstepHoverEnv(TASK, reward=REWARD, mode='composed', namespace=ros_namespace,
+                           log_dir=tmp_path)
+    try:
+        env._rewards = MissTheNextStart()
+        first = rollout(env, seeds[:1])
+        env._rewards.armed = True
+        rows = first + rollout(env, seeds[1:])
+        assert not env._rewards.armed  # the second episode's first reward was lost
+    finally:
+        env.close()
+    assert_same(rows, twin)
+
+
 @pytest.mark.slow
 def test_a_randomized_vehicle_and_the_error_integral_match_over_the_graph(
         ros_env, ros_namespace, tmp_path):

@@ -29,6 +29,12 @@ from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.learning.train_config import TrainConfig
 
 
+class StartMissed(TimeoutError):
+    """Every peer answers, but the episode's first state or its reward did not come: a node
+    that (re)joined had not yet matched the one it listens to, and what was published meanwhile
+    is lost to it. The reset is made again, to the same start."""
+
+
 class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
     """The hover task of :class:`quad_rl.sim.hover_env.HoverEnv`, with the simulator and the
     reward node on the other side of real topics: in this process on one executor
@@ -192,11 +198,15 @@ class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
                 self.peers.check_processes('the reset')
                 state = self._reset_graph(start, sim_seed)
                 break
-            except NodeLost as exc:
+            except (NodeLost, StartMissed) as exc:
                 if self._state is not None and self._episode_start_ns is None:
                     # The episode's first state came, its reward did not.
                     self._episode_start_ns = self._state[0]
                 self._end_episode('cut short', str(exc))
+                if isinstance(exc, StartMissed) and attempt < 2:
+                    self.node.get_logger().warning(f'{exc}: resetting again to the same start')
+                    self._continue_graph = True  # past the stamps the missed start used
+                    continue
                 if self.on_node_loss == 'stop' or attempt == 2:
                     self.node.get_logger().error(f'{exc}: stopping')
                     raise
@@ -234,7 +244,10 @@ class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):
                 self.client.cancel()
         done.result()
         self._waiting = Future()
-        state, _ = self._await_state()
+        try:
+            state, _ = self._await_state()
+        except TimeoutError as exc:
+            raise StartMissed(str(exc)) from None
         self._continue_graph = False
         self._episode_start_ns = self._last_ns
         return state
