@@ -505,6 +505,8 @@ def parameter_files():
 @example({'/ns/simulator': {'ros__parameters': None}})
 @example({'/**': {'ros__parameters': {'\n': 1}}})
 @example({'/**': {'ros__parameters': {'mass_kg': 10**400}}})
+@example({'/**/ns/simulator': {'ros__parameters': {'pyb_freq_hz': 240}},  # written after '/**'
+          '/**': {'ros__parameters': {'pyb_freq_hz': 0}}})
 @given(parameter_files())
 def test_a_parameter_file_is_parameters_or_one_line(tmp_path_factory, data):
     # dump_yaml: yaml.safe_dump writes the string '1e5' plain, which rcl reads as a number
@@ -512,9 +514,11 @@ def test_a_parameter_file_is_parameters_or_one_line(tmp_path_factory, data):
     values = outcome(lambda: load_ros_yaml(path, NODE), what='load_ros_yaml: ')
     if isinstance(values, ConfigError):
         return
-    # rcl's matching: every section that applies, later over earlier.
+    # rcl's matching: every section that applies, later in the file over earlier (the file's
+    # order: the dump sorts the keys where it can).
     expected = {}
-    for key, section in data.items():
+    for key in yaml.safe_load(path.read_text()):
+        section = data[key]
         if isinstance(section, dict) and applies(key):
             params = section.get('ros__parameters', {})
             expected = merge(expected, params if isinstance(params, dict) else {})
