@@ -81,6 +81,33 @@ def test_two_fleets_of_three_match_six_in_process_envs(ros_env, ros_namespace, m
         vec.close()
 
 
+@pytest.mark.slow
+def test_a_fleet_start_whose_reward_was_missed_is_reset_again_to_the_same_starts(
+        ros_env, ros_namespace, tmp_path):
+    # The fleet's form of the lockstep env's missed start (test_lockstep_env): the reward of
+    # the fleet's first state is lost, as to a reward node that has not yet matched a
+    # (re)joined simulator; the reset is made again and the vehicles fly as in process.
+    from test_lockstep_env import MissTheNextStart
+    vec = fleets('composed', ros_namespace, tmp_path, fleets=1, size=2, disturbance=None,
+                 step_timeout_s=1.5)  # the missed reward is awaited max(5 s, 3 x this)
+    twin = DummyVecEnv([lambda: HoverEnv(TASK, reward=REWARD) for _ in range(2)])
+    try:
+        for v in (vec, twin):
+            v.seed(5)
+        link = vec.links[0]
+        link._rewards = MissTheNextStart()
+        link._rewards.armed = True
+        assert np.array_equal(vec.reset(), twin.reset())
+        assert not link._rewards.armed  # the first start's reward was lost
+        for k in range(20):  # past the 15-step episodes' ends and resets
+            obs, rewards, dones, _ = vec.step(hover_actions(2, k))
+            ref, ref_rewards, ref_dones, _ = twin.step(hover_actions(2, k))
+            assert np.array_equal(obs, ref) and np.array_equal(rewards, ref_rewards)
+            assert np.array_equal(dones, ref_dones)
+    finally:
+        vec.close()
+
+
 def hover_actions(n: int, k: int) -> np.ndarray:
     """Small actions that keep every vehicle flying for a while."""
     return 0.05 * np.sin(0.3 * k + np.arange(4 * n).reshape(n, 4))

@@ -26,7 +26,7 @@ from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.control.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
 from quad_rl.ros.nodes.fleet import FleetDisturbanceNode, FleetRewardNode, FleetSimulatorNode
-from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
+from quad_rl.ros.peers import PeerWaits, Peers, StartMissed, node_set_parameters
 from quad_rl.ros.protocol import (FLEET_COMMAND, FLEET_DISTURBANCE_RESET, FLEET_EPISODE,
                                   FLEET_RESET, FLEET_REWARD, FLEET_REWARD_RESET, FLEET_STATE,
                                   LOOP_QOS,
@@ -195,7 +195,10 @@ class FleetLink(PeerWaits):
                     call.cancel()
         self._waiting = Future()
         done.result()
-        got = self._await_state(indices)
+        try:
+            got = self._await_state(indices)
+        except TimeoutError as exc:
+            raise StartMissed(str(exc)) from None
         self._starts[list(indices)] = self._stamp
         return got
 
@@ -222,10 +225,16 @@ class FleetLink(PeerWaits):
         restarted simulator must go on from, else None. NodeLost if one does not come back."""
         back = self.peers.await_return(policy, node_wait_s, lambda t: self._spin(Future(), t),
                                        self.context.ok)
+        seen = self.forget_pending()
+        return seen if 'simulator' in back else None
+
+    def forget_pending(self) -> int:
+        """Drop the state and rewards awaited (a node lost, or a start missed); returns the
+        newest stamp seen, which a simulator reset again must go on from."""
         seen = max([self._last_ns] + ([self._state[0]] if self._state is not None else []))
         self._state, self._waiting = None, None
         self._rewards.clear()
-        return seen if 'simulator' in back else None
+        return seen
 
     def send(self, rad_s: np.ndarray) -> None:
         """Publish every vehicle's rotor speeds (K, 4) for the current state."""
@@ -311,6 +320,11 @@ class FleetVecEnv(VecEnv):
                     break
                 except NodeLost as exc:
                     self._lost(link, exc, stop=attempt == 2)
+                except StartMissed as exc:
+                    if attempt == 2:
+                        raise
+                    link.node.get_logger().warning(f'{exc}: resetting again to the same starts')
+                    after = link.forget_pending()
             for row, i in enumerate(envs):
                 state = state_of(poses[row], twists[row])
                 task = self.tasks[i]

@@ -22,17 +22,11 @@ from quad_rl.sim.hover_env import HoverTask, HoverTaskConfig, ReplayableEpisodes
 from quad_rl.sim.physics import SimConfig
 from quad_rl.processes import NODE_LOSS_POLICIES, NodeLost
 from quad_rl.control.reward import ATTENTION_MODES, NUM_EVALUATORS, RewardConfig
-from quad_rl.ros.peers import PeerWaits, Peers, node_set_parameters
+from quad_rl.ros.peers import PeerWaits, Peers, StartMissed, node_set_parameters
 from quad_rl.ros.protocol import (DISTURBANCE_RESET, EPISODE, LOOP_QOS, REWARD_RESET,
                                   LockstepClient, env_namespace, fleet_namespace, state_of)
 from quad_rl.ros.runtime import wait_for_known_subscribers
 from quad_rl.learning.train_config import TrainConfig
-
-
-class StartMissed(TimeoutError):
-    """Every peer answers, but the episode's first state or its reward did not come: a node
-    that (re)joined had not yet matched the one it listens to, and what was published meanwhile
-    is lost to it. The reset is made again, to the same start."""
 
 
 class LockstepHoverEnv(ReplayableEpisodes, PeerWaits, gym.Env):

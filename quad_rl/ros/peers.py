@@ -200,6 +200,12 @@ def _text(what) -> str:
     return what() if callable(what) else what
 
 
+class StartMissed(TimeoutError):
+    """Every peer answers, but the episode's first state or its reward did not come: a node
+    that (re)joined had not yet matched the one it listens to, and what was published meanwhile
+    is lost to it. The reset is made again, to the same start (the envs' reset does)."""
+
+
 class PeerWaits:
     """Waiting on a node set while watching it, shared by the per-vehicle env and a fleet's
     link: needs ``context``, ``executor``, ``peers``, ``step_timeout_s`` and
