@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Iterable, TypeVar
+from typing import Iterable, TypeVar
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -32,25 +32,6 @@ class ConfigNode(Node):
         self.config_parameters: set[str] = set()
 
 
-def declare(node: Node, name: str, value: Any, descriptor: ParameterDescriptor):
-    """Declare ``name`` with ``descriptor`` and the default ``value``, or the value the node was
-    given (declared as the node was made, without a descriptor: declared again with it).
-
-    Returns:
-        (the parameter, the value given or None).
-
-    Raises:
-        InvalidParameterValueException: The value given is outside the descriptor's range.
-    """
-    given = None
-    if node.has_parameter(name):
-        given = _plain(node.get_parameter(name).value)
-        node.undeclare_parameter(name)
-    if isinstance(node, ConfigNode):
-        node.config_parameters.add(name)
-    return node.declare_parameter(name, value, descriptor), given
-
-
 def declare_config(node: ConfigNode, cls: type[C], only: Iterable[str] | None = None,
                    read_only: bool = False) -> C:
     """Declare one ROS parameter per dataclass field (or the ``only`` ones), with the field's
@@ -75,9 +56,14 @@ def declare_config(node: ConfigNode, cls: type[C], only: Iterable[str] | None = 
             descriptor.floating_point_range = [FloatingPointRange(
                 from_value=-math.inf if low is None else low,
                 to_value=math.inf if high is None else high, step=0.0)]
-        given = _plain(node.get_parameter(f.name).value) if node.has_parameter(f.name) else None
-        try:
-            param, _ = declare(node, f.name, value, descriptor)
+        given = None
+        if f.name not in node.config_parameters and node.has_parameter(f.name):
+            # Given to the node: declared as the node was made, without a descriptor.
+            given = _plain(node.get_parameter(f.name).value)
+            node.undeclare_parameter(f.name)
+        node.config_parameters.add(f.name)
+        try:  # with its descriptor now, taking the value given again
+            param = node.declare_parameter(f.name, value, descriptor)
         except InvalidParameterValueException:  # a given value outside the range
             from_mapping(cls, {f.name: given}, where=node.get_name())  # says why, one line
             raise ConfigError(f'{f.name}={given!r} is invalid: expected a value in '
