@@ -19,7 +19,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from quad_rl.cdr import OdometryEncoder
+from quad_rl.cdr import OdometryEncoder, decode_odometry
 from quad_rl.ros.graph import node_executable, params_args
 from quad_rl.ros.nodes.simulator import body_frame
 from quad_rl.ros.protocol import LATCHED_QOS, LOOP_QOS, ns_to_stamp, stamp_ns
@@ -125,6 +125,7 @@ def test_body_frames_are_per_namespace():
 
 def test_markers_show_each_vehicle_of_a_fleet_at_its_state(
         ros_env, rclpy_context, ros_namespace):
+    """... and publish each vehicle's state as its own odom, where its node set would."""
     from sensor_msgs.msg import MultiDOFJointState
 
     from quad_rl.ros.protocol import FleetLayout
@@ -150,29 +151,41 @@ def test_markers_show_each_vehicle_of_a_fleet_at_its_state(
         executor = SingleThreadedExecutor(context=rclpy_context)
         executor.add_node(node)
         poses: dict[tuple[str, int], tuple] = {}
+        twists: dict[tuple[str, int], np.ndarray] = {}
+        odoms: dict[str, list] = {v: [] for v in layout.vehicles}
+        for v in layout.vehicles:
+            node.create_subscription(Odometry, f'{ros_namespace}/{v}/odom', odoms[v].append,
+                                     10, raw=True)
 
         def shown() -> set:
             return {(m.ns, m.id) for a in got for m in a.markers if m.action == Marker.ADD}
         want = {(v, i) for v in layout.vehicles for i in (0, 1)} | {
             ('quad_3', 2), ('quad_5', 2)}
         deadline, k = time.monotonic() + 20, 0
-        while not want <= shown() and time.monotonic() < deadline:
+        while not (want <= shown() and all(odoms.values())) and time.monotonic() < deadline:
             k += 1
             stamp = k * 10**9 // 30
             rows = [pose_at('ab'[i % 2], k + 10 * i) for i in range(3)]
-            for v, row in zip(layout.vehicles, rows):
-                poses[v, stamp] = row
-            states.publish(layout.encode_state(stamp, range(3), rows, np.zeros((3, 6))))
+            moving = np.arange(18.0).reshape(3, 6) * 0.1 + k
+            for v, row, twist in zip(layout.vehicles, rows, moving):
+                poses[v, stamp], twists[v, stamp] = row, twist
+            states.publish(layout.encode_state(stamp, range(3), rows, moving))
             if ('quad_3', 0) in shown():  # states first: no force is known yet
                 disturbances.publish(layout.encode_disturbance(
                     stamp, range(3), np.hstack([forces, np.zeros((3, 3))]), np.zeros((3, 3))))
             executor.spin_once(timeout_sec=0.02)
-        assert want <= shown(), (sorted(shown()), proc.poll(), proc.stderr if proc.poll()
-                                 is None else proc.communicate()[1])
+        assert want <= shown() and all(odoms.values()), (
+            sorted(shown()), {v: len(o) for v, o in odoms.items()}, proc.poll(),
+            proc.stderr if proc.poll() is None else proc.communicate()[1])
     finally:
         node.destroy_node()
         proc.terminate()
         proc.communicate(timeout=10)
+    for v, taken in odoms.items():  # each an Odometry of that vehicle's state at its stamp
+        for data in taken:
+            t, frame, child, pose, twist = decode_odometry(data)
+            assert (frame, child) == ('map', f'{v}/base_link')
+            assert pose == poses[v, t] and np.array_equal(twist, twists[v, t])
     for array in got:
         for m in array.markers:
             force = forces[layout.vehicles.index(m.ns)]

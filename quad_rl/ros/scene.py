@@ -54,11 +54,12 @@ class Vehicle:
     frame: str = ''              # odom's header.frame_id (the world frame)
     stamp_ns: int = -1           # -1: no state yet
     pose: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # x, y, z, qx, qy, qz, qw
+    twist: tuple = (0.0,) * 6    # vx, vy, vz, wx, wy, wz in the body frame
     target: list | None = None   # None: no reward/description yet (nothing to show)
     force: tuple = (0.0, 0.0, 0.0)
 
     def take_odom(self, data: bytes) -> None:
-        self.stamp_ns, self.frame, _, self.pose, _ = decode_odometry(data)
+        self.stamp_ns, self.frame, _, self.pose, self.twist = decode_odometry(data)
 
     def take_wrench(self, data: bytes) -> None:
         self.force = decode_wrench(data)[1]
@@ -91,10 +92,12 @@ class Fleet:
             stamp, frame, names, arrays = decode_multi_dof(data, 'fleet/state')
         except ValueError:
             return
-        for name, pose in zip(names, arrays['transforms'].tolist()):
+        twists = arrays['twist'].tolist() or [(0.0,) * 6] * len(names)
+        for name, pose, twist in zip(names, arrays['transforms'].tolist(), twists):
             vehicle = self.vehicles.setdefault(vehicle_namespace(name),
                                                Vehicle(target=self.target))
-            vehicle.stamp_ns, vehicle.frame, vehicle.pose = stamp, frame, tuple(pose)
+            vehicle.stamp_ns, vehicle.frame = stamp, frame
+            vehicle.pose, vehicle.twist = tuple(pose), tuple(twist)
 
     def take_disturbance(self, data: bytes) -> None:
         try:

@@ -8,10 +8,14 @@ stamp. It samples like the Foxglove viewer (quad_rl.ros.scene): ``rate_hz`` time
 the newest message of each topic, one MarkerArray for every namespace with a new state, so
 the lockstep loop never waits for it and what it costs does not grow with the loop's rate.
 A fleet's namespace (``/fleet_<j>``) shows each of its vehicles so, marker ``ns`` = the
-vehicle's name (``quad_<n>``), from the fleet's messages."""
+vehicle's name (``quad_<n>``), from the fleet's messages; with ``vehicle_odom`` each of those
+vehicles' sampled states is also published as ``nav_msgs/Odometry`` on ``quad_<n>/odom`` beside
+the fleet's namespace (``/fleet_0`` -> ``/quad_3/odom``), the topic the vehicle's own node
+set would have, for RViz's Odometry display and other one-vehicle tools."""
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from geometry_msgs.msg import WrenchStamped
@@ -20,6 +24,8 @@ from sensor_msgs.msg import MultiDOFJointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from quad_rl.cdr import OdometryEncoder
+from quad_rl.config import field
 from quad_rl.ros.params import ConfigNode, declare_config, reject_unknown_parameters
 from quad_rl.ros.protocol import (FLEET_DISTURBANCE, FLEET_REWARD_DESCRIPTION, FLEET_STATE,
                                   LATCHED_QOS, ODOM, REWARD_DESCRIPTION, WRENCH,
@@ -31,6 +37,15 @@ MARKERS = 'markers'
 VEHICLE, TARGET, DISTURBANCE = 0, 1, 2  # marker ids within a namespace
 
 
+@dataclasses.dataclass
+class MarkersConfig:
+    """What the markers node publishes beside the markers."""
+
+    vehicle_odom: bool = field(True, 'Publish each fleet vehicle\'s sampled state as '
+                               'nav_msgs/Odometry on quad_<n>/odom beside the fleet\'s '
+                               'namespace (/fleet_0 -> /quad_3/odom), at rate_hz.')
+
+
 class MarkersNode(ConfigNode):
     """Subscribes to each namespace's odom, wrench and reward description and publishes the
     markers of the namespaces whose state is new after each sampling round."""
@@ -38,8 +53,11 @@ class MarkersNode(ConfigNode):
     def __init__(self, **kwargs):
         super().__init__('markers', **kwargs)
         self.cfg = declare_config(self, SceneConfig, read_only=True)
+        self.markers_cfg = declare_config(self, MarkersConfig, read_only=True)
         reject_unknown_parameters(self)
         self.subs = []
+        # Per fleet vehicle (fleet namespace, '/quad_<n>'): its odom publisher and encoder.
+        self._odom: dict[tuple[str, str], tuple] = {}
         self._vehicles: dict[str, Vehicle] = {}
         self._fleets: dict[str, Fleet] = {}
         self._shown: dict[str, int] = {}  # stamp of the state last published, per vehicle
@@ -65,16 +83,29 @@ class MarkersNode(ConfigNode):
                                f'{self._pub.topic_name} at {self.cfg.rate_hz:g} Hz')
 
     def publish_new(self) -> None:
-        """One MarkerArray with the markers of every namespace that has a new state."""
+        """One MarkerArray with the markers of every namespace that has a new state (and the
+        odom of each fleet vehicle with one)."""
         markers = []
-        shown = list(self._vehicles.items()) + [
-            item for fleet in self._fleets.values() for item in fleet.vehicles.items()]
-        for ns, vehicle in shown:
+        shown = [(None, ns, vehicle) for ns, vehicle in self._vehicles.items()] + [
+            (fleet_ns, ns, vehicle) for fleet_ns, fleet in self._fleets.items()
+            for ns, vehicle in fleet.vehicles.items()]
+        for fleet_ns, ns, vehicle in shown:
             if vehicle.stamp_ns != self._shown.get(ns, -1):
                 self._shown[ns] = vehicle.stamp_ns
                 markers += self.markers_of(ns, vehicle)
+                if fleet_ns is not None and self.markers_cfg.vehicle_odom:
+                    self.publish_odom(fleet_ns, ns, vehicle)
         if markers:
             self._pub.publish(MarkerArray(markers=markers))
+
+    def publish_odom(self, fleet_ns: str, ns: str, vehicle: Vehicle) -> None:
+        """A fleet vehicle's state as Odometry on its own node set's topic."""
+        if (fleet_ns, ns) not in self._odom:
+            topic = f'{fleet_ns.rsplit("/", 1)[0]}{ns}/{ODOM}'
+            self._odom[fleet_ns, ns] = (self.create_publisher(Odometry, topic, 10),
+                                        OdometryEncoder(vehicle.frame, f'{ns[1:]}/base_link'))
+        pub, encoder = self._odom[fleet_ns, ns]
+        pub.publish(encoder.encode(vehicle.stamp_ns, vehicle.pose, vehicle.twist))
 
     def markers_of(self, ns: str, vehicle: Vehicle) -> list[Marker]:
         def marker(kind: int, shape: int, rgba, position, orientation=(0.0, 0.0, 0.0, 1.0),
