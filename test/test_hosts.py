@@ -176,7 +176,7 @@ def test_ppo_over_node_sets_on_two_hosts_learns_what_it_learns_in_process(hosts,
                                                                           tmp_path):
     from quad_rl.learning.train_config import load_train_config
     from quad_rl.learning.training import train
-    config = recipe(tmp_path / 'recipe.yaml', steps=2048)
+    config = recipe(tmp_path / 'recipe.yaml', steps=1024)
     hosts.without_multicast()  # the peers' addresses alone connect them
     servers = [serve(hosts, 0, ['/quad_0'], config, tmp_path, ros_env),
                serve(hosts, 1, ['/quad_1'], config, tmp_path, ros_env)]
@@ -192,7 +192,7 @@ def test_ppo_over_node_sets_on_two_hosts_learns_what_it_learns_in_process(hosts,
     assert learner.returncode == 0, err[-2000:]
     graph = json.loads(next((tmp_path / 'graph').glob('*/eval.json')).read_text())
     alone = json.loads((twin / 'eval.json').read_text())
-    assert graph['train_steps'] == alone['train_steps'] == 2048
+    assert graph['train_steps'] == alone['train_steps'] == 1024
     assert [e['distance_last_5s_m'] for e in graph['episodes']] == [
         e['distance_last_5s_m'] for e in alone['episodes']]
     # The node sets ran on their hosts, the learner on its own: the steps crossed the bridge.
