@@ -48,12 +48,16 @@ def _fly(args) -> int:
     from quad_rl.processes import apply_ros_environment
     from quad_rl.ros.nodes.controller import EpisodeConfig
     from quad_rl.ros.nodes.simulator import SimulatorNodeConfig
+    from quad_rl.ros.protocol import fleet_namespace
 
     require(args.episodes >= 1, 'episodes', args.episodes, 'an integer >= 1')
+    require(args.fleet_size >= 0, 'fleet_size', args.fleet_size, 'an integer >= 0')
     config = Path(args.config_dir or config_dir())
     sim_params = load_ros_yaml(config / 'simulator.yaml', 'simulator')
     ctrl_params = load_ros_yaml(config / 'controller.yaml', 'controller')
     ctrl_params.update(episodes=args.episodes, seed=args.seed)
+    if args.fleet_size:
+        ctrl_params['fleet_vehicles'] = args.fleet_size
     flown = 'the PID controller'
     if args.policy:
         from quad_rl.control.pilot import read_sidecar
@@ -74,12 +78,15 @@ def _fly(args) -> int:
     env = apply_ros_environment(announce='quad-rl fly')
     out = Path(args.out)
     mode = 'composed' if args.composed else 'multi-process'
-    with _viewer(args, env, out / 'logs'):
+    namespace = fleet_namespace(0) if args.fleet_size else None
+    if args.fleet_size:
+        flown += f' on a fleet of {args.fleet_size} ({namespace})'
+    with _viewer(args, env, out / 'logs', namespace or '/'):
         print(f'flying {flown} against the simulator over ROS 2 topics ({mode})...',
               flush=True)
         from quad_rl.ros.graph import fly_over_topics
         traj, _ = fly_over_topics(sim_params, ctrl_params, composed=args.composed,
-                                  log_dir=out / 'logs')
+                                  log_dir=out / 'logs', namespace=namespace)
     _flight_report(traj, target, episode_cfg.episode_steps, out,
                    f'{flown} over ROS 2 topics ({mode})')
     return 0
@@ -90,15 +97,16 @@ VIEWER_START_S = 30.0
 
 
 @contextlib.contextmanager
-def _viewer(args, env: dict, log_dir: Path):
-    """With ``--view``, the Foxglove viewer (its own process) for the flight's duration."""
+def _viewer(args, env: dict, log_dir: Path, namespace: str):
+    """With ``--view``, the Foxglove viewer (its own process) of the flight's namespace for
+    the flight's duration."""
     if not args.view:
         yield
         return
     from quad_rl.processes import node_processes
     from quad_rl.ros.graph import node_executable, params_args
     cmd = [str(node_executable('viewer'))] + params_args(overrides={
-        'namespaces': ['/'], 'port': args.port})
+        'namespaces': [namespace], 'port': args.port})
     with node_processes([cmd], env, log_dir) as (proc,):
         log = log_dir / 'viewer.log'
         deadline = time.monotonic() + VIEWER_START_S
@@ -115,35 +123,42 @@ def _viewer(args, env: dict, log_dir: Path):
 
 def _flight_report(traj: np.ndarray, target: np.ndarray, episode_steps: int, out: Path,
                    title: str) -> None:
-    """flight.csv (every state), flight.png and report.md: per episode the distance to the
-    target at the start, at 3 s, at the end, and its mean over the last 5 s (the
-    evaluation's metric)."""
+    """flight.csv (every state), flight.png and report.md: per episode (and vehicle, for a
+    fleet's rows: sim time, then x, y, z of each vehicle) the distance to the target at the
+    start, at 3 s, at the end, and its mean over the last 5 s (the evaluation's metric)."""
     from quad_rl.learning.evaluation import LAST_S
     from quad_rl.files import write_atomically
     from quad_rl.analysis.plots import plot_flight
 
+    vehicles = (traj.shape[1] - 1) // 3
+    names = [f'quad_{n}' for n in range(vehicles)] if vehicles > 1 else []
+    header = ['t_s'] + [f'{v}{axis}_m' for v in (names or ['']) for axis in
+                        (('_x', '_y', '_z') if names else 'xyz')]
     write_atomically(out / 'flight.csv', lambda tmp: np.savetxt(
-        tmp, traj, delimiter=',', header='t_s,x_m,y_m,z_m', comments=''))
+        tmp, traj, delimiter=',', header=','.join(header), comments=''))
     plot_flight(traj, target, out / 'flight.png', title)
     rows = []
     for k, ep in enumerate(np.array_split(traj, range(episode_steps + 1, len(traj),
                                                       episode_steps + 1))):
-        err = np.linalg.norm(ep[:, 1:] - target, axis=1)
         t = ep[:, 0] - ep[0, 0]
         tail = int(round(LAST_S / (t[1] - t[0]))) if len(t) > 1 else 1  # as evaluate's
-        rows.append((k, err[0], err[min(np.searchsorted(t, 3.0), len(err) - 1)], err[-1],
-                     float(np.mean(err[-tail:])), t[-1]))
+        for v in range(vehicles):
+            err = np.linalg.norm(ep[:, 1 + 3 * v:4 + 3 * v] - target, axis=1)
+            rows.append((k, (names or [''])[v], err[0],
+                         err[min(np.searchsorted(t, 3.0), len(err) - 1)], err[-1],
+                         float(np.mean(err[-tail:])), t[-1]))
+    column = '| vehicle ' if names else ''
     lines = [f'# Flight report: {title}', '',
              f'Target {target.tolist()} m; {len(traj)} states.', '',
-             '| episode | start [m] | at 3 s [m] | end [m] | mean over the last 5 s [m] '
-             '| duration [s] |', '|---:|---:|---:|---:|---:|---:|']
-    lines += [f'| {k} | {a:.3f} | {b:.4f} | {c:.4f} | {d:.4f} | {e:.1f} |'
-              for k, a, b, c, d, e in rows]
+             f'| episode {column}| start [m] | at 3 s [m] | end [m] | mean over the last 5 s [m] '
+             '| duration [s] |', '|---:' * (7 if names else 6) + '|']
+    lines += [f'| {k} {f"| {v} " if names else ""}| {a:.3f} | {b:.4f} | {c:.4f} | {d:.4f} '
+              f'| {e:.1f} |' for k, v, a, b, c, d, e in rows]
     lines += ['', '![flight](flight.png)', '']
     write_atomically(out / 'report.md', lambda tmp: Path(tmp).write_text('\n'.join(lines)))
-    for k, a, b, c, d, e in rows:
-        print(f'episode {k}: distance to target {a:.3f} m at start, {b:.4f} m at 3 s, '
-              f'{c:.4f} m at {e:.1f} s; mean over the last 5 s {d:.4f} m')
+    for k, v, a, b, c, d, e in rows:
+        print(f'episode {k}{f" {v}" if names else ""}: distance to target {a:.3f} m at start, '
+              f'{b:.4f} m at 3 s, {c:.4f} m at {e:.1f} s; mean over the last 5 s {d:.4f} m')
     print(f'wrote {out / "report.md"}, {out / "flight.png"} and {out / "flight.csv"}')
 
 
@@ -376,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help='with --view, the WebSocket port (default 8765)')
     fly.add_argument('--composed', action='store_true',
                      help='run both nodes in this process on one executor')
+    fly.add_argument('--fleet-size', type=int, default=0, metavar='K',
+                     help='fly K vehicles on one fleet simulator (/fleet_0), vehicle n as '
+                     'the one-vehicle flight with --seed + n (default 0: one vehicle)')
     fly.add_argument('--episodes', type=int, default=1,
                      help='episodes to fly, >= 1 (default 1)')
     fly.add_argument('--seed', type=int, default=0,

@@ -81,6 +81,27 @@ def test_flight_over_topics_matches_the_in_process_flight(ros_env, ros_namespace
     assert np.allclose(np.diff(traj[:, 0]), 1 / 30, atol=1e-9)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize('composed', [False, True], ids=['multi-process', 'composed'])
+def test_a_fleet_flown_over_topics_is_each_vehicle_flown_alone(ros_env, ros_namespace, tmp_path,
+                                                               composed):
+    # The controller flies the 3 vehicles of a fleet simulator (vehicles 2..4 of a graph) on
+    # one command per step: vehicle n flies as the one-vehicle flight with seed 5 + n does.
+    sim_params = {'initial_position_m': [0.0, 0.0, 0.8], 'initial_position_noise_m': 0.3}
+    traj, _ = fly_over_topics(sim_params, {'episodes': 2, 'episode_steps': 45, 'seed': 5,
+                                           'fleet_vehicles': 3, 'first_vehicle': 2},
+                              composed=composed, log_dir=tmp_path, namespace=ros_namespace)
+    assert traj.shape == (2 * 46, 1 + 3 * 3)
+    sim = QuadrotorSim(SimConfig(**sim_params))
+    pid = CascadedPid(PidConfig(), sim.cfg)
+    for i, n in enumerate(range(2, 5)):
+        alone = np.concatenate([fly(sim, pid, 45, seed=episode_seed(5 + n, ep))
+                                for ep in range(2)])
+        assert np.array_equal(traj[:, 1 + 3 * i:4 + 3 * i], alone), n
+    assert not np.allclose(traj[0, 1:4], traj[0, 4:7])  # the vehicles start apart
+    assert np.allclose(np.diff(traj[:, 0]), 1 / 30, atol=1e-9)
+
+
 @pytest.mark.parametrize('param, value', [('mass_kg', '-0.027'), ('ctrl_freq_hz', '7'),
                                           ('kf', 'nan')])
 def test_a_bad_parameter_is_a_one_line_error_and_exit_status_2(ros_env, param, value):

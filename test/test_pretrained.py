@@ -73,6 +73,30 @@ def test_fly_policy_flies_the_shipped_policy_over_the_graph_as_in_process(ros_en
     assert (out / 'flight.png').stat().st_size > 10000
 
 
+@pytest.mark.slow
+def test_fly_fleet_size_flies_each_vehicle_as_one_flown_alone_and_reports_each(
+        ros_env, tmp_path):
+    from quad_rl.sim.flight import fly
+    from quad_rl.sim.physics import QuadrotorSim
+    out = tmp_path / 'fly'
+    done = quad_rl('fly', '--policy', 'hover', '--fleet-size', '2', '--seed', '3',
+                   '--composed', '--out', str(out), env=ros_env)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert 'on a fleet of 2 (/fleet_0)' in done.stdout
+    header = (out / 'flight.csv').read_text().splitlines()[0]
+    assert header.split(',')[:5] == ['t_s', 'quad_0_x_m', 'quad_0_y_m', 'quad_0_z_m',
+                                     'quad_1_x_m']
+    traj = np.loadtxt(out / 'flight.csv', delimiter=',', skiprows=1)
+    assert traj.shape == (241, 7)
+    report = (out / 'report.md').read_text().splitlines()
+    pilot = OnnxPilot(policy_onnx('hover'))
+    for n in range(2):
+        alone = fly(QuadrotorSim(simulator_config()), pilot, 240, seed=episode_seed(3 + n, 0))
+        assert np.array_equal(traj[:, 1 + 3 * n:4 + 3 * n], alone)
+        tail = np.mean(np.linalg.norm(alone[-150:] - [0.0, 0.0, 1.0], axis=1))
+        assert report[6 + n].startswith(f'| 0 | quad_{n} |') and f'{tail:.4f} |' in report[6 + n]
+
+
 def test_an_unknown_policy_is_one_line_and_writes_nothing(ros_env, tmp_path):
     done = quad_rl('fly', '--policy', 'hoverr', '--out', str(tmp_path / 'fly'), env=ros_env)
     assert done.returncode == 2
@@ -138,6 +162,6 @@ def test_a_parameter_set_between_episodes_keeps_the_policy_flying(rclpy_context)
         assert node.set_parameters([Parameter('target_position_m',
                                               value=[0.0, 0.0, 1.5])])[0].successful
         node._start_episode()  # where the changed parameters are taken up
-        assert isinstance(node.pilot, OnnxPilot)
+        assert [type(pilot) for pilot in node.pilots] == [OnnxPilot]
     finally:
         node.destroy_node()

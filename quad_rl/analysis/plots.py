@@ -10,15 +10,20 @@ from quad_rl.files import write_atomically
 
 
 def plot_flight(trajectory: np.ndarray, target_m, path: Path, title: str) -> None:
-    """Position against sim time, one panel per axis, with the target as a dashed line."""
+    """Position against sim time, one panel per axis, with the target as a dashed line; rows
+    of (sim time, x, y, z), or of a fleet (sim time, then x, y, z of each vehicle): a line per
+    vehicle."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     t = trajectory[:, 0] - trajectory[0, 0]
+    vehicles = (trajectory.shape[1] - 1) // 3
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 6), constrained_layout=True)
     for i, (ax, name) in enumerate(zip(axes, 'xyz')):
-        ax.plot(t, trajectory[:, 1 + i], label=f'{name} (flown)')
+        for v in range(vehicles):
+            ax.plot(t, trajectory[:, 1 + 3 * v + i], lw=1 if vehicles > 1 else 1.5,
+                    label=f'{name} (flown)' if vehicles == 1 else f'quad_{v}')
         ax.axhline(target_m[i], color='k', ls='--', lw=1, label=f'{name} target')
         ax.set_ylabel(f'{name} [m]')
         ax.legend(loc='lower right', fontsize=8)

@@ -43,30 +43,42 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
                     timeout_s: float = 120.0, log_dir: Path | None = None,
                     domain_id: int | None = None, namespace: str | None = None):
     """Fly the controller against the simulator over real topics, as two processes (the
-    installed executables) or composed in this process, and return the odom stream seen by a
+    installed executables) or composed in this process, and return the states seen by a
     third node: an (n, 1 + 3) array of (sim time s, x, y, z), one row per state, and the
-    control steps per second of wall time that the observer saw."""
+    control steps per second of wall time that the observer saw. With the controller's
+    ``fleet_vehicles`` K, the simulator is a fleet simulator of K vehicles and each row is
+    (sim time s, then x, y, z of each vehicle): (n, 1 + 3 K)."""
     import rclpy
 
     from quad_rl.ros.nodes.trajectory import TrajectoryRecorder
+    from quad_rl.ros.protocol import FleetLayout
     from quad_rl.ros.runtime import spin, wait_until
 
     env = apply_ros_environment(domain_id)
+    fleet = ctrl_params.get('fleet_vehicles', 0)
     # The observer below must get every state from the first: the simulator waits for it.
-    sim_params = {'odom_subscribers': 2, **sim_params}
+    if fleet:
+        sim_params = {'state_subscribers': 2, 'vehicles': fleet,
+                      'first_vehicle': ctrl_params.get('first_vehicle', 0),
+                      **{k: v for k, v in sim_params.items() if k != 'odom_subscribers'}}
+    else:
+        sim_params = {'odom_subscribers': 2, **sim_params}
     expected = ctrl_params.get('episodes', 1) * (ctrl_params.get('episode_steps', 240) + 1)
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
         ns = {'namespace': namespace} if namespace else {}
-        recorder = TrajectoryRecorder(expected, context=context, **ns)
+        recorder = TrajectoryRecorder(expected, context=context, fleet=FleetLayout(
+            sim_params['first_vehicle'], fleet) if fleet else None, **ns)
         if composed:
             from rclpy.parameter import Parameter
 
             from quad_rl.ros.nodes.controller import ControllerNode
+            from quad_rl.ros.nodes.fleet import FleetSimulatorNode
             from quad_rl.ros.nodes.simulator import SimulatorNode
-            sim = SimulatorNode(context=context, parameter_overrides=[
-                Parameter(k, value=v) for k, v in sim_params.items()], **ns)
+            sim = (FleetSimulatorNode if fleet else SimulatorNode)(
+                context=context, parameter_overrides=[
+                    Parameter(k, value=v) for k, v in sim_params.items()], **ns)
             ctrl = ControllerNode(context=context, parameter_overrides=[
                 Parameter(k, value=v) for k, v in ctrl_params.items()], **ns)
             try:
@@ -76,13 +88,14 @@ def fly_over_topics(sim_params: dict, ctrl_params: dict, composed: bool = False,
                 sim.destroy_node()
             status = ctrl.exit_status
         else:
-            sim_cmd = [str(node_executable('simulator'))] + params_args(
+            simulator = 'fleet_simulator' if fleet else 'simulator'
+            sim_cmd = [str(node_executable(simulator))] + params_args(
                 overrides=sim_params, namespace=namespace)
             ctrl_cmd = [str(node_executable('controller'))] + params_args(
                 overrides=ctrl_params, namespace=namespace)
             with node_processes([sim_cmd], env, log_dir):
                 if not wait_until(lambda: recorder.publisher_count() > 0, 10.0):
-                    raise TimeoutError('no odom publisher matched after 10 s: the simulator '
+                    raise TimeoutError('no state publisher matched after 10 s: the simulator '
                                        'did not start' + (f' (see {log_dir})' if log_dir else ''))
                 with node_processes([ctrl_cmd], env, log_dir) as (ctrl_proc,):
                     exited = []

@@ -1,7 +1,8 @@
 """The wire protocol of the lockstep graph, in one place: topic and service names, QoS
-profiles, message <-> core conversions, the reward record's schema, reset requests, and the
+profiles, message <-> core conversions, the reward record's schema, reset requests, the
 learner-side client of the protocol (:class:`LockstepClient`) that the controller node and the
-graph env share. docs/design.md §2 describes the protocol, §3 its topics."""
+graph env share, and the fleet protocol with the controller's client of it
+(:class:`FleetClient`). docs/design.md §2 describes the protocol, §3 its topics."""
 
 from __future__ import annotations
 
@@ -19,9 +20,9 @@ from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, MultiDOFJointState
 
-from quad_rl.config import ConfigError
+from quad_rl.config import ConfigError, episode_seed
 from quad_rl.sim.physics import QuadState
 from quad_rl.control.reward import NUM_EVALUATORS, RewardOutput
 from quad_rl import cdr
@@ -394,7 +395,34 @@ def call_in_order(node: Node, stages, answer_s: float, attempts: int) -> tuple[F
     return done, current
 
 
-class LockstepClient:
+class EpisodeClient:
+    """What the clients of both protocols share: the simulator's and the peers' reset
+    clients, a reset made in order (the peers, then the simulator, whose first state starts
+    the episode) and giving one up."""
+
+    def __init__(self, node: Node, sim_reset: str, peer_resets: Sequence[str],
+                 answer_s: float, attempts: int):
+        self.node = node
+        self.answer_s, self.attempts = answer_s, attempts
+        self.sim_reset = node.create_client(SetParameters, sim_reset)
+        self.peer_resets = [node.create_client(SetParameters, name) for name in peer_resets]
+        self._calls: list[ResetCall] = []
+        self.complaints = Complaints(node)
+
+    def _reset(self, peer_request, sim_request) -> Future:
+        stages = [[(c, peer_request)] for c in self.peer_resets]
+        stages.append([(self.sim_reset, sim_request)])
+        done, self._calls = call_in_order(self.node, stages, self.answer_s, self.attempts)
+        return done
+
+    def cancel(self) -> None:
+        """Give up a reset in progress (its calls get no more retries)."""
+        for call in self._calls:
+            call.cancel()
+        self._calls = []
+
+
+class LockstepClient(EpisodeClient):
     """The learner's side of the lockstep protocol, shared by the controller node and the graph
     env: the rotor_cmd publisher, the odom (and reward) subscriptions, and the reset clients.
     Odom and reward are taken as bytes and handed over decoded: ``on_odom(stamp_ns, pose,
@@ -406,20 +434,15 @@ class LockstepClient:
     def __init__(self, node: Node, on_odom: Callable, on_reward: Callable | None = None,
                  peer_resets: Sequence[str] = (), command_subscribers: int = 1,
                  answer_s: float = 3.0, attempts: int = 3):
-        self.node = node
+        super().__init__(node, SIM_RESET, peer_resets, answer_s, attempts)
         self.command_subscribers = command_subscribers
-        self.answer_s, self.attempts = answer_s, attempts
         self._on_odom, self._on_reward = on_odom, on_reward
         self.cmd_pub = node.create_publisher(JointState, ROTOR_CMD, LOOP_QOS)
         self.odom_sub = node.create_subscription(Odometry, ODOM, self._take_odom, LOOP_SUB_QOS,
                                                  raw=True)
         self.reward_sub = (None if on_reward is None else node.create_subscription(
             JointState, REWARD, self._take_reward, LOOP_SUB_QOS, raw=True))
-        self.sim_reset = node.create_client(SetParameters, SIM_RESET)
-        self.peer_resets = [node.create_client(SetParameters, name) for name in peer_resets]
         self._encoder = rotor_encoder()
-        self._calls: list[ResetCall] = []
-        self.complaints = Complaints(node)
 
     def _take_odom(self, data: bytes) -> None:
         try:
@@ -459,16 +482,7 @@ class LockstepClient:
         once all have accepted, or with a RuntimeError naming a refusal (or the TimeoutError
         of a call nobody answered). Call it only after the command's known subscribers are
         matched (``wait_for_known_subscribers``), so an observer gets the episode whole."""
-        stages = [[(c, reset_request(**peer_fields))] for c in self.peer_resets]
-        stages.append([(self.sim_reset, reset_request(**sim_fields))])
-        done, self._calls = call_in_order(self.node, stages, self.answer_s, self.attempts)
-        return done
-
-    def cancel(self) -> None:
-        """Give up a reset in progress (its calls get no more retries)."""
-        for call in self._calls:
-            call.cancel()
-        self._calls = []
+        return self._reset(reset_request(**peer_fields), reset_request(**sim_fields))
 
     def command(self, rad_s, stamp_ns: int) -> bytes:
         """Publish the rotor speeds (rad/s) for the state stamped ``stamp_ns``; returns the
@@ -685,3 +699,71 @@ def parse_fleet_reset(request, count: int, positions: bool = False) -> dict:
                               f'numbers per vehicle ({3 * len(vehicles)})')
         values['position_m'] = [flat[3 * i:3 * i + 3] for i in range(len(vehicles))]
     return values
+
+
+class FleetClient(EpisodeClient):
+    """The controller's side of the fleet protocol, as :class:`LockstepClient` is of the
+    per-vehicle one: the ``fleet/rotor_cmd`` publisher, the ``fleet/state`` subscription and
+    the fleet reset clients of the fleet in the node's namespace. A state of the whole fleet is
+    handed over decoded: ``on_state(stamp_ns, poses (K, 7), twists (K, 6))``. :meth:`reset`
+    starts every vehicle's episode, vehicle i seeded as one vehicle flown alone with seed
+    ``seed + first + i`` would be; :meth:`command` answers a state with every vehicle's rotor
+    speeds."""
+
+    def __init__(self, node: Node, layout: FleetLayout, on_state: Callable,
+                 peer_resets: Sequence[str] = (), command_subscribers: int = 1,
+                 answer_s: float = 3.0, attempts: int = 3):
+        super().__init__(node, FLEET_RESET, peer_resets, answer_s, attempts)
+        self.layout = layout
+        self.command_subscribers = command_subscribers
+        self._on_state = on_state
+        self.cmd_pub = node.create_publisher(JointState, FLEET_COMMAND, LOOP_QOS)
+        self.state_sub = node.create_subscription(MultiDOFJointState, FLEET_STATE,
+                                                  self._take_state, LOOP_SUB_QOS, raw=True)
+
+    def _take_state(self, data: bytes) -> None:
+        try:
+            stamp, indices, poses, twists = self.layout.decode_state(data)
+        except ValueError as exc:
+            self.complaints.error(f'{FLEET_STATE} ignored: {exc}')
+            return
+        if len(indices) != self.layout.count:  # not a whole fleet's: the controller's are
+            self.complaints.error(f'{FLEET_STATE} at t={stamp * 1e-9:.6f} s ignored: it moves '
+                                  f'{len(indices)} of the fleet\'s {self.layout.count} vehicles')
+            return
+        if not (np.isfinite(poses).all() and np.isfinite(twists).all()):
+            self.complaints.error(f'{FLEET_STATE} at t={stamp * 1e-9:.6f} s ignored: expected '
+                                  'finite poses and twists')
+            return
+        order = np.argsort(indices)
+        self._on_state(stamp, poses[order], twists[order])
+
+    def missing(self) -> list[str]:
+        """What the graph does not offer yet, for a one-line error."""
+        checks = [('fleet simulator state publisher', self.state_sub.get_publisher_count() > 0),
+                  ('fleet simulator rotor_cmd subscriber(s)',
+                   self.cmd_pub.get_subscription_count() >= self.command_subscribers),
+                  ('fleet simulator reset service', self.sim_reset.service_is_ready())]
+        checks += [(f'{c.srv_name} service', c.service_is_ready()) for c in self.peer_resets]
+        return [name for name, ok in checks if not ok]
+
+    def reset(self, peer_fields: dict, sim_fields: dict) -> Future:
+        """As :meth:`LockstepClient.reset`, for every vehicle of the fleet: the fields
+        ``seed`` and ``episode`` become per-vehicle lists (the simulator is handed each
+        vehicle's episode seed, as the one-vehicle simulator draws it)."""
+        vehicles = list(range(self.layout.count))
+
+        def request(fields: dict, simulator: bool) -> SetParameters.Request:
+            seeds = [fields.get('seed', 0) + self.layout.first + i for i in vehicles]
+            episodes = [fields.get('episode', 0)] * len(vehicles)
+            if simulator:
+                seeds = [episode_seed(s, e) for s, e in zip(seeds, episodes)]
+            return fleet_reset_request(vehicles, seeds, episodes)
+        return self._reset(request(peer_fields, False), request(sim_fields, True))
+
+    def command(self, rad_s, stamp_ns: int) -> bytes:
+        """Publish every vehicle's rotor speeds ((K, 4) rad/s) for the state stamped
+        ``stamp_ns``; returns the message's bytes."""
+        data = self.layout.command.encode(stamp_ns, np.asarray(rad_s, float).ravel().tolist())
+        self.cmd_pub.publish(data)
+        return data

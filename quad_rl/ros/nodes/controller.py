@@ -1,5 +1,6 @@
-"""controller node: flies the simulator over the topics with the cascaded PID controller,
-driving the episodes (reset, then one rotor command per state)."""
+"""controller node: flies the simulator over the topics with the cascaded PID controller (or
+a trained policy), driving the episodes (reset, then one rotor command per state): the one
+vehicle of a simulator, or with ``fleet_vehicles`` every vehicle of a fleet simulator."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from quad_rl.control.pid_control import CascadedPid, PidConfig
 from quad_rl.control.pilot import OnnxPilot, PolicyPilot
 from quad_rl.ros.params import (ConfigNode, declare_config, reject_unknown_parameters,
                                 runtime_parameters)
-from quad_rl.ros.protocol import (DISTURBANCE_RESET, REWARD_RESET, LockstepClient,
-                                  state_of)
+from quad_rl.ros.protocol import (DISTURBANCE_RESET, FLEET_DISTURBANCE_RESET,
+                                  FLEET_REWARD_RESET, REWARD_RESET, FleetClient, FleetLayout,
+                                  LockstepClient, state_of)
 from quad_rl.ros.runtime import run_node, wait_for_known_subscribers, wall_timer
 
 # A reset call with no answer after RESET_ANSWER_S s is made again, RESET_ATTEMPTS in all.
@@ -51,6 +53,14 @@ class EpisodeConfig:
     real_time_factor: float = field(0.0, 'Pace the flight for watching: sim time runs at '
                                     'this many times wall time (1.0 = real time; 0 = as fast '
                                     'as the loop goes).', low=0.0)
+    fleet_vehicles: int = field(0, low=0, doc='0: fly the one vehicle of the simulator in this '
+                                'namespace (odom, rotor_cmd, reset); K >= 1: fly the K vehicles '
+                                'of the fleet simulator in this namespace (fleet/state, '
+                                'fleet/rotor_cmd, fleet/reset), vehicle i started as the '
+                                'one-vehicle controller with seed + first_vehicle + i starts '
+                                'it.')
+    first_vehicle: int = field(0, low=0, doc='With fleet_vehicles: the graph index of the '
+                               'fleet\'s first vehicle (the fleet simulator\'s first_vehicle).')
 
     def validate(self) -> None:
         require(self.episodes >= 0, 'episodes', self.episodes, 'an integer >= 0')
@@ -59,6 +69,8 @@ class EpisodeConfig:
         require(self.peer_timeout_s > 0, 'peer_timeout_s', self.peer_timeout_s, 'a value > 0')
         require(self.real_time_factor >= 0, 'real_time_factor', self.real_time_factor,
                 'a value >= 0')
+        for name in ('fleet_vehicles', 'first_vehicle'):
+            require(getattr(self, name) >= 0, name, getattr(self, name), 'an integer >= 0')
         require(self.command_subscribers >= 1, 'command_subscribers', self.command_subscribers,
                 'an integer >= 1')
         require(not (self.policy_run and self.policy_onnx), 'policy_onnx', self.policy_onnx,
@@ -69,8 +81,10 @@ class ControllerNode(ConfigNode):
     """Waits until the simulator's odom, rotor_cmd and reset endpoints are matched, then for
     each episode: resets the controller, resets the peers and the simulator
     (:class:`LockstepClient`) and answers every new state on ``odom`` with a rotor command
-    stamped with that state's time. Changes of the PID and vehicle parameters apply from the
-    next episode; the episode parameters are read-only."""
+    stamped with that state's time; with ``fleet_vehicles`` the same over the fleet protocol
+    (:class:`FleetClient`), one pilot per vehicle and one command for the fleet. Changes of
+    the PID and vehicle parameters apply from the next episode; the episode parameters are
+    read-only."""
 
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
@@ -80,16 +94,14 @@ class ControllerNode(ConfigNode):
         reject_unknown_parameters(self)
         self._changed: dict = {}
         runtime_parameters(self, [PidConfig, SimConfig], self._changed.update)
+        fleet = self.episode_cfg.fleet_vehicles
+        self.pilots = [self._pilot() for _ in range(max(fleet, 1))]
         if self.episode_cfg.policy_run:
-            self.pilot = PolicyPilot(self.episode_cfg.policy_run)
-            self.get_logger().info(f'flying the {self.pilot.cfg.algo.upper()} policy of '
+            self.get_logger().info(f'flying the {self.pilots[0].cfg.algo.upper()} policy of '
                                    f'{self.episode_cfg.policy_run}')
         elif self.episode_cfg.policy_onnx:
-            self.pilot = OnnxPilot(self.episode_cfg.policy_onnx)
-            self.get_logger().info(f'flying the {self.pilot.meta["algo"].upper()} policy '
+            self.get_logger().info(f'flying the {self.pilots[0].meta["algo"].upper()} policy '
                                    f'{self.episode_cfg.policy_onnx} with onnxruntime')
-        else:
-            self.pilot = CascadedPid(self.pid_cfg, self.vehicle)
         self.done = Future()
         self.exit_status = 0
         self._episode = 0
@@ -98,14 +110,28 @@ class ControllerNode(ConfigNode):
         self._active = False
         self._paced_from: tuple[int, float] | None = None  # (first stamp ns, its wall time)
         # Peers reset before the simulator, so they see its initial state as the new episode's.
-        peers = [name for name, on in ((REWARD_RESET, self.episode_cfg.reset_reward),
-                                       (DISTURBANCE_RESET, self.episode_cfg.reset_disturbance))
-                 if on]
-        self.client = LockstepClient(self, self._on_odom, peer_resets=peers,
-                                     command_subscribers=self.episode_cfg.command_subscribers,
-                                     answer_s=RESET_ANSWER_S, attempts=RESET_ATTEMPTS)
+        resets = (FLEET_REWARD_RESET, FLEET_DISTURBANCE_RESET) if fleet else (
+            REWARD_RESET, DISTURBANCE_RESET)
+        peers = [name for name, on in zip(resets, (self.episode_cfg.reset_reward,
+                                                   self.episode_cfg.reset_disturbance)) if on]
+        links = dict(peer_resets=peers, command_subscribers=self.episode_cfg.command_subscribers,
+                     answer_s=RESET_ANSWER_S, attempts=RESET_ATTEMPTS)
+        if fleet:
+            self.client = FleetClient(self, FleetLayout(self.episode_cfg.first_vehicle, fleet),
+                                      self._on_states, **links)
+        else:
+            self.client = LockstepClient(
+                self, lambda t, pose, twist: self._on_states(t, [pose], [twist]), **links)
         self._started = time.monotonic()
         self._peer_timer = wall_timer(self, 0.02, self._wait_for_peers)
+
+    def _pilot(self):
+        """A pilot for one vehicle: the policy asked for, else the cascaded PID."""
+        if self.episode_cfg.policy_run:
+            return PolicyPilot(self.episode_cfg.policy_run)
+        if self.episode_cfg.policy_onnx:
+            return OnnxPilot(self.episode_cfg.policy_onnx)
+        return CascadedPid(self.pid_cfg, self.vehicle)
 
     def _wait_for_peers(self) -> None:
         missing = self.client.missing()
@@ -126,10 +152,11 @@ class ControllerNode(ConfigNode):
             self.pid_cfg = self._changed.pop(PidConfig, self.pid_cfg)
             self.vehicle = self._changed.pop(SimConfig, self.vehicle)
             if not (self.episode_cfg.policy_run or self.episode_cfg.policy_onnx):
-                self.pilot = CascadedPid(self.pid_cfg, self.vehicle)
+                self.pilots = [self._pilot() for _ in self.pilots]
             self.get_logger().info(f'episode {self._episode}: parameters changed, target '
                                    f'{self.pid_cfg.target_position_m} m')
-        self.pilot.reset()
+        for pilot in self.pilots:
+            pilot.reset()
         self._steps = 0
         self._paced_from = None
         # Active before the simulator answers: its initial state may come first.
@@ -144,16 +171,18 @@ class ControllerNode(ConfigNode):
             self.get_logger().error(str(error))
             self._finish(1)
 
-    def _on_odom(self, t: int, pose, twist) -> None:
+    def _on_states(self, t: int, poses, twists) -> None:
+        """A new state of every vehicle flown (one, or the fleet's in order)."""
         if not self._active or t <= self._last_stamp:
             return
         self._last_stamp = t
         if self._steps == self.episode_cfg.episode_steps:
-            self._end_episode(pose)
+            self._end_episode(poses)
             return
-        command = self.pilot.compute(state_of(pose, twist))
+        commands = [pilot.compute(state_of(pose, twist))
+                    for pilot, pose, twist in zip(self.pilots, poses, twists)]
         self._pace(t)
-        self.client.command(command, t)
+        self.client.command(commands if self.episode_cfg.fleet_vehicles else commands[0], t)
         self._steps += 1
 
     def _pace(self, t: int) -> None:
@@ -168,10 +197,11 @@ class ControllerNode(ConfigNode):
         if delay > 0:
             time.sleep(delay)
 
-    def _end_episode(self, pose) -> None:
+    def _end_episode(self, poses) -> None:
         self._active = False
+        at = ', '.join(f'({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})' for p in poses)
         self.get_logger().info(f'episode {self._episode} done after {self._steps} steps at '
-                               f'({pose[0]:.3f}, {pose[1]:.3f}, {pose[2]:.3f}) m')
+                               f'{at} m')
         self._episode += 1
         if self.episode_cfg.episodes and self._episode >= self.episode_cfg.episodes:
             self._finish(0)
