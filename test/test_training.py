@@ -42,12 +42,12 @@ def config(**overrides) -> TrainConfig:
 @pytest.mark.parametrize('algo, hyper', [
     ('ppo', {'n_steps': 256, 'batch_size': 64}),
     ('a2c', {'n_steps': 16}),
-    ('sac', {'learning_starts': 200, 'batch_size': 64}),
+    ('sac', {'learning_starts': 200, 'batch_size': 64, 'train_freq': 4, 'buffer_size': 2048}),
 ])
 def test_each_algorithm_trains_over_the_graph_checkpoints_and_resumes(
         ros_env, tmp_path, algo, hyper):
     # 512 steps, then 512 more from the checkpoint: two PPO rollouts and 32 A2C updates a
-    # side, and SAC updates at every step after learning_starts (300 updates in the first).
+    # side, and a SAC update every 4 steps after learning_starts (78 in the first).
     cfg = config(algo=algo, graph='composed', total_timesteps=512, hyperparameters=hyper)
     run = train(cfg, tmp_path, progress=False, vec_env_factory=graph_vec_env)
     assert (run / 'checkpoints' / 'latest.zip').exists() and (run / 'final.zip').exists()
