@@ -648,6 +648,29 @@ class FleetLayout:
         return stamp, indices, arrays['wrench'], arrays['twist'][:, :3]
 
 
+def screen_fleet_state(complaints, layout: FleetLayout, data, last_ns: int, consequence: str):
+    """(stamp, indices, poses, twists) of a fleet state that may be used, else None after one
+    line to ``complaints``: a state that cannot be read, is not newer than ``last_ns``, or has
+    a NaN or infinite pose or twist (the vehicle and the field named)."""
+    try:
+        t, indices, poses, twists = layout.decode_state(data)
+    except ValueError as exc:
+        complaints.error(f'{FLEET_STATE} rejected: {exc}: {consequence}')
+        return None
+    if t <= last_ns:
+        complaints.warning(f'stale {FLEET_STATE}: header.stamp={t * 1e-9:.9f} s is not newer '
+                           f'than the last (t={last_ns * 1e-9:.9f} s): {consequence}')
+        return None
+    if not (np.isfinite(poses).all() and np.isfinite(twists).all()):
+        row = int(np.flatnonzero(~(np.isfinite(poses).all(1) & np.isfinite(twists).all(1)))[0])
+        name, values = invalid_state_field(poses[row].tolist(), twists[row].tolist())
+        complaints.error(f'{FLEET_STATE} at t={t * 1e-9:.6f} s rejected: '
+                         f'{layout.frames[indices[row]]} {name}={values} is invalid: '
+                         f'expected finite numbers: {consequence}')
+        return None
+    return t, indices, poses, twists
+
+
 def fleet_reset_request(indices, seeds, episodes=None, positions=None,
                         after_stamp_ns: int | None = None) -> SetParameters.Request:
     """A fleet reset: which vehicles (indices in the fleet), each one's seed, and for the
@@ -722,18 +745,13 @@ class FleetClient(EpisodeClient):
                                                   self._take_state, LOOP_SUB_QOS, raw=True)
 
     def _take_state(self, data: bytes) -> None:
-        try:
-            stamp, indices, poses, twists = self.layout.decode_state(data)
-        except ValueError as exc:
-            self.complaints.error(f'{FLEET_STATE} ignored: {exc}')
+        got = screen_fleet_state(self.complaints, self.layout, data, -1, 'ignored')
+        if got is None:
             return
+        stamp, indices, poses, twists = got
         if len(indices) != self.layout.count:  # not a whole fleet's: the controller's are
             self.complaints.error(f'{FLEET_STATE} at t={stamp * 1e-9:.6f} s ignored: it moves '
                                   f'{len(indices)} of the fleet\'s {self.layout.count} vehicles')
-            return
-        if not (np.isfinite(poses).all() and np.isfinite(twists).all()):
-            self.complaints.error(f'{FLEET_STATE} at t={stamp * 1e-9:.6f} s ignored: expected '
-                                  'finite poses and twists')
             return
         order = np.argsort(indices)
         self._on_state(stamp, poses[order], twists[order])

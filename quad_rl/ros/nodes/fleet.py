@@ -29,7 +29,6 @@ import sys
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import SetParameters
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, MultiDOFJointState
 from std_msgs.msg import String
@@ -45,7 +44,7 @@ from quad_rl.ros.protocol import (CLOCK, FLEET_COMMAND, FLEET_DISTURBANCE, FLEET
                                   FLEET_EPISODE, FLEET_RESET, FLEET_REWARD,
                                   FLEET_REWARD_DESCRIPTION, FLEET_REWARD_RESET, FLEET_STATE,
                                   LATCHED_QOS, LOOP_QOS, LOOP_SUB_QOS, FleetLayout, answer_reset,
-                                  invalid_state_field, parse_fleet_reset, reward_record, state_of,
+                                  parse_fleet_reset, reward_record, screen_fleet_state, state_of,
                                   ticks_to_ns, ticks_to_stamp)
 from quad_rl.ros.runtime import (Complaints, one_torch_thread, run_node,
                                  wait_for_known_subscribers, wall_timer)
@@ -87,30 +86,6 @@ class FleetSimulatorConfig:
         require(isinstance(self.world_frame, str) and self.world_frame != ''
                 and not self.world_frame.startswith('/'), 'world_frame', self.world_frame,
                 'a frame id such as world or map (not empty, no leading /)')
-
-
-def screened(node: Node, layout: FleetLayout, data, last_ns: int, consequence: str):
-    """(stamp, indices, poses, twists) of a fleet state an observer may use, else None after
-    one log line: a state that cannot be read, is not newer than ``last_ns``, or has a NaN or
-    infinite pose or twist."""
-    try:
-        t, indices, poses, twists = layout.decode_state(data)
-    except ValueError as exc:
-        node.complaints.error(f'{FLEET_STATE} rejected: {exc}: {consequence}')
-        return None
-    if t <= last_ns:
-        node.complaints.warning(f'stale {FLEET_STATE}: header.stamp={t * 1e-9:.9f} s is not '
-                                f'newer than the last (t={last_ns * 1e-9:.9f} s): '
-                                f'{consequence}')
-        return None
-    if not (np.isfinite(poses).all() and np.isfinite(twists).all()):
-        row = int(np.flatnonzero(~(np.isfinite(poses).all(1) & np.isfinite(twists).all(1)))[0])
-        name, values = invalid_state_field(poses[row].tolist(), twists[row].tolist())
-        node.complaints.error(f'{FLEET_STATE} at t={t * 1e-9:.6f} s rejected: '
-                              f'{layout.frames[indices[row]]} {name}={values} is invalid: '
-                              f'expected finite numbers: {consequence}')
-        return None
-    return t, indices, poses, twists
 
 
 class FleetSimulatorNode(ConfigNode):
@@ -306,7 +281,7 @@ class FleetRewardNode(ConfigNode):
         return answer_reset(self, response)
 
     def _on_state(self, data) -> None:
-        got = screened(self, self.layout, data, self._last_ns, 'no reward')
+        got = screen_fleet_state(self.complaints, self.layout, data, self._last_ns, 'no reward')
         if got is None:
             return
         t, indices, poses, _ = got
@@ -385,7 +360,8 @@ class FleetDisturbanceNode(DisturbanceNode):
         except ValueError as exc:
             self.complaints.error(f'{FLEET_STATE} rejected: {exc}: no disturbance')
             return
-        got = screened(self, layout, data, self._last_ns, 'no disturbance')
+        got = screen_fleet_state(self.complaints, layout, data, self._last_ns,
+                                 'no disturbance')
         if got is None:
             return
         t, indices, poses, twists = got
